@@ -1,0 +1,38 @@
+"""Environments: a registry of task families behind one functional interface."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Callable
+
+from norml.envs.base import Env, EnvState, StepResult, Task
+from norml.envs.point import PointEnv, PointTask
+
+if TYPE_CHECKING:
+    from norml.config import TrainConfig
+
+# name -> factory(config or None); a factory reads the env-specific fields of the config
+# (simulator backend, observation options) and imports heavy simulators lazily.
+_REGISTRY: dict[str, Callable[["TrainConfig | None"], Env]] = {
+    "point-shaped": lambda config: PointEnv(sparse=False),
+    "point-sparse": lambda config: PointEnv(sparse=True),
+}
+
+ENV_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+
+
+class UnknownEnvError(ValueError):
+    pass
+
+
+def make(name: str, config: "TrainConfig | None" = None) -> Env:
+    """Build the environment registered under `name` (options from `config` where given)."""
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise UnknownEnvError(
+            f"unknown env {name!r}; choose one of: {', '.join(ENV_NAMES)}"
+        ) from None
+    return factory(config)
+
+
+__all__ = ["Env", "EnvState", "StepResult", "Task", "PointEnv", "PointTask", "ENV_NAMES", "make"]

@@ -1,0 +1,67 @@
+"""The functional environment interface.
+
+A task is a params pytree (gymnax style): the same pure `reset`/`step` functions serve every
+task, and a batch of tasks is the same pytree with a leading axis, so tasks vmap like data.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+Task = Any  # a pytree of arrays; one leading axis per batch of tasks
+EnvState = Any  # a pytree of arrays
+
+
+class StepResult(NamedTuple):
+    state: EnvState
+    observation: Array  # physical units, before any network scaling
+    reward: Array  # scalar
+    terminated: Array  # bool scalar: a true end of the episode (not the time limit)
+    info: dict = {}  # extra per-step quantities to record (e.g. the cheetah's pitch); fixed keys
+
+
+class Env(abc.ABC):
+    """One family of tasks. Subclasses are stateless, hashable and cheap to build."""
+
+    name: str
+    observation_size: int
+    action_size: int
+    horizon: int  # default episode length H (reaching it is truncation)
+    discount: float  # default discount for returns
+
+    @abc.abstractmethod
+    def sample_tasks(self, key: Array, num_tasks: int) -> Task:
+        """`num_tasks` training tasks drawn from the task distribution."""
+
+    @abc.abstractmethod
+    def heldout_tasks(self, num_tasks: int) -> Task:
+        """A fixed, seeded set of evaluation tasks (independent of any training key)."""
+
+    @abc.abstractmethod
+    def reset(self, key: Array, task: Task) -> tuple[EnvState, Array]:
+        """Initial state and observation of one episode."""
+
+    @abc.abstractmethod
+    def step(self, state: EnvState, action: Array, task: Task) -> StepResult:
+        """One transition. `action` is the policy's raw sample; the env clips and scales it."""
+
+    @abc.abstractmethod
+    def normalize_observation(self, observation: Array) -> Array:
+        """Map a physical observation onto the scale the networks see (about [-1, 1])."""
+
+    def task_values(self, task: Task) -> Array:
+        """A human-readable scalar per task (for logs); defaults to the first leaf."""
+        return jax.tree_util.tree_leaves(task)[0]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+def clip_action(action: Array) -> Array:
+    """The policy's action space is [-1, 1]^d; the stored action stays unclipped."""
+    return jnp.clip(action, -1.0, 1.0)

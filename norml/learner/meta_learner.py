@@ -1,0 +1,262 @@
+"""The meta-learner: one implementation of DR, MAML, MAML+offset, MAML+LAF and NoRML.
+
+Meta-parameters (a dict pytree, only trainable entries):
+  policy     theta = (theta_mu, theta_sigma): the exploring meta-policy
+  offset     theta_offset, same structure as theta (algorithms with an offset)
+  inner_lr   alpha: a scalar or, for Meta-SGD, one tensor per policy tensor (when learned)
+  advantage  psi: the learned advantage network A_psi (algorithms with a learned advantage)
+
+Inner step, once per task (paper eq. 13):
+  theta_i = theta + theta_offset - alpha * grad_theta L_inner(theta, D_train_i)
+Outer step: PPO's clipped surrogate on D_test_i (sampled by theta_i) with reward advantages,
+differentiated through theta_i into theta, theta_offset, alpha and psi, then Adam.
+
+Every per-task function works on arrays with a leading task axis through `vmap`, so that axis
+is the one to shard across devices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from norml import envs
+from norml.algorithms import Algorithm, get_algorithm
+from norml.config import TrainConfig
+from norml.envs.base import Env, Task
+from norml.learner.advantages import normalize_advantages, reward_advantages
+from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
+from norml.networks import AdvantageNetwork, GaussianPolicy, Params
+from norml.rollouts import Batch, Transitions, episode_returns, rollout_tasks
+
+tree_map = jax.tree_util.tree_map
+
+
+class TrainState(NamedTuple):
+    params: Params
+    opt_state: Any
+    key: jax.Array
+    iteration: jax.Array  # int32 scalar: iterations completed
+
+
+@dataclass(frozen=True)
+class MetaLearner:
+    config: TrainConfig
+    env: Env
+    algorithm: Algorithm
+    policy: GaussianPolicy
+    advantage_net: AdvantageNetwork | None
+
+    @classmethod
+    def from_config(cls, config: TrainConfig) -> "MetaLearner":
+        env = envs.make(config.env, config)
+        algorithm = get_algorithm(config.algo)
+        policy = GaussianPolicy(
+            env.observation_size,
+            env.action_size,
+            hidden=config.policy_hidden,
+            activation=config.policy_activation,
+            log_std_init=config.log_std_init,
+            shared_log_std=config.shared_log_std,
+            init_std=config.init_std,
+        )
+        advantage_net = None
+        if algorithm.learned_advantage:
+            advantage_net = AdvantageNetwork(
+                env.observation_size,
+                env.action_size,
+                hidden=config.advantage_hidden,
+                activation=config.advantage_activation,
+                init_std=config.init_std,
+            )
+        return cls(config, env, algorithm, policy, advantage_net)
+
+    # ------------------------------------------------------------------ parameters
+    def init_params(self, key: jax.Array) -> Params:
+        policy_key, advantage_key = jax.random.split(key)
+        theta = self.policy.init(policy_key)
+        params = {"policy": theta}
+        if self.algorithm.offset:
+            params["offset"] = tree_map(jnp.zeros_like, theta)
+        if self.algorithm.adapts and self.config.inner_lr_type == "scalar":
+            params["inner_lr"] = jnp.asarray(self.config.inner_lr_init, jnp.result_type(float))
+        elif self.algorithm.adapts and self.config.inner_lr_type == "per_parameter":
+            params["inner_lr"] = tree_map(lambda p: jnp.full_like(p, self.config.inner_lr_init), theta)
+        if self.advantage_net is not None:
+            params["advantage"] = self.advantage_net.init(advantage_key)
+        return params
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        c = self.config
+        steps = c.iterations * c.ppo_epochs * c.ppo_minibatches
+        lr = optax.linear_schedule(c.outer_lr, 0.0, steps) if c.lr_schedule == "linear" else c.outer_lr
+        adam = optax.adam(lr, b1=c.adam_b1, b2=c.adam_b2, eps=c.adam_eps)
+        return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), adam) if c.max_grad_norm > 0 else adam
+
+    def init(self, key: jax.Array) -> TrainState:
+        init_key, run_key = jax.random.split(key)
+        params = self.init_params(init_key)
+        return TrainState(params, self.optimizer.init(params), run_key, jnp.zeros((), jnp.int32))
+
+    def inner_lr(self, params: Params):
+        """alpha: a scalar, or a pytree shaped like the policy (Meta-SGD)."""
+        if "inner_lr" in params:
+            return params["inner_lr"]
+        return jnp.asarray(self.config.inner_lr_init if self.algorithm.adapts else 0.0)
+
+    # ------------------------------------------------------------------ inner step
+    def _inner_step(self, params: Params, transitions: Transitions, advantages: jax.Array) -> Params:
+        theta = params["policy"]
+        x = self.env.normalize_observation(transitions.observations)
+
+        def inner_loss(theta):
+            log_probs = self.policy.log_prob(theta, x, transitions.actions)
+            return inner_surrogate(log_probs, advantages, transitions.valid, self.config.inner_surrogate)
+
+        grads = jax.grad(inner_loss)(theta)
+        if self.config.first_order:
+            grads = jax.lax.stop_gradient(grads)
+        alpha = self.inner_lr(params)
+        if isinstance(alpha, dict):
+            adapted = tree_map(lambda p, a, g: p - a * g, theta, alpha, grads)
+        else:
+            adapted = tree_map(lambda p, g: p - alpha * g, theta, grads)
+        if self.algorithm.offset:
+            adapted = tree_map(jnp.add, adapted, params["offset"])
+        return adapted
+
+    def learned_advantages(self, params: Params, transitions: Transitions) -> jax.Array:
+        """A_psi(s, a, s') for every transition: [..., H]."""
+        x = self.env.normalize_observation(transitions.observations)
+        x_next = self.env.normalize_observation(transitions.next_observations)
+        return jnp.where(transitions.valid, self.advantage_net(params["advantage"], x, transitions.actions, x_next), 0.0)
+
+    def adapt_without_rewards(self, params: Params, transitions: Transitions) -> Params:
+        """NoRML's inner step for one task: sees (s, a, s') only; rewards cannot reach it."""
+        assert self.algorithm.learned_advantage
+        return self._inner_step(params, transitions, self.learned_advantages(params, transitions))
+
+    def adapt_with_rewards(self, params: Params, transitions: Transitions, rewards: jax.Array) -> Params:
+        """MAML's inner step for one task: reward advantages from the per-task baseline."""
+        assert self.algorithm.needs_rewards_to_adapt
+        c = self.config
+        x = self.env.normalize_observation(transitions.observations)
+        advantages = reward_advantages(
+            x, rewards, transitions.valid, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets
+        )
+        if c.normalize_inner_advantages:
+            advantages = normalize_advantages(advantages, transitions.valid)
+        return self._inner_step(params, transitions, advantages)
+
+    def adapt(self, params: Params, batch: Batch) -> Params:
+        """theta_i for one task from its D_train (shape [K, H, ...])."""
+        if not self.algorithm.adapts:
+            return params["policy"]
+        if self.algorithm.learned_advantage:
+            return self.adapt_without_rewards(params, batch.transitions)
+        return self.adapt_with_rewards(params, batch.transitions, batch.rewards)
+
+    # ------------------------------------------------------------------ outer step
+    def outer_advantages(self, batch: Batch) -> jax.Array:
+        """Reward advantages of one task's D_test, baseline refit on D_test, normalized per task."""
+        c = self.config
+        x = self.env.normalize_observation(batch.transitions.observations)
+        advantages = reward_advantages(
+            x, batch.rewards, batch.valid, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets
+        )
+        if c.normalize_outer_advantages:
+            advantages = normalize_advantages(advantages, batch.valid)
+        return advantages
+
+    def adapted_surrogate(self, adapted: Params, test: Batch, test_advantages: jax.Array) -> jax.Array:
+        """PPO surrogate of one task's D_test under its adapted parameters theta_i."""
+        x = self.env.normalize_observation(test.transitions.observations)
+        log_probs = self.policy.log_prob(adapted, x, test.transitions.actions)
+        return ppo_clipped_surrogate(log_probs, test.log_probs, test_advantages, test.valid, self.config.ppo_clip)
+
+    def task_outer_loss(self, params: Params, train: Batch, test: Batch, test_advantages: jax.Array) -> jax.Array:
+        return self.adapted_surrogate(self.adapt(params, train), test, test_advantages)
+
+    def outer_loss(self, params: Params, train: Batch, test: Batch, test_advantages: jax.Array) -> jax.Array:
+        """Mean over tasks of the PPO surrogate on D_test; data carry a leading task axis."""
+        losses = jax.vmap(self.task_outer_loss, in_axes=(None, 0, 0, 0))(params, train, test, test_advantages)
+        return jnp.mean(losses)
+
+    def apply_gradients(self, params, opt_state, grads):
+        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state
+
+    def update(self, params, opt_state, train: Batch, test: Batch, test_advantages, key):
+        """PPO epochs x minibatches (over tasks) of Adam steps on the outer loss."""
+        c = self.config
+        size = c.num_tasks // c.ppo_minibatches
+
+        def minibatch_step(carry, indices):
+            params, opt_state = carry
+            if c.ppo_minibatches == 1:
+                data = (train, test, test_advantages)
+            else:
+                data = tree_map(lambda a: a[indices], (train, test, test_advantages))
+            loss, grads = jax.value_and_grad(self.outer_loss)(params, *data)
+            return self.apply_gradients(params, opt_state, grads), (loss, optax.global_norm(grads))
+
+        def epoch(carry, key):
+            order = jax.random.permutation(key, c.num_tasks) if c.ppo_minibatches > 1 else jnp.arange(c.num_tasks)
+            return jax.lax.scan(minibatch_step, carry, order.reshape(c.ppo_minibatches, size))
+
+        (params, opt_state), (losses, grad_norms) = jax.lax.scan(
+            epoch, (params, opt_state), jax.random.split(key, c.ppo_epochs)
+        )
+        return params, opt_state, {"outer_loss": losses[0, 0], "grad_norm": grad_norms[0, 0]}
+
+    @property
+    def single_outer_step(self) -> bool:
+        """One full-batch step per iteration (the reference): the sampling pass can be reused."""
+        return self.config.ppo_epochs == 1 and self.config.ppo_minibatches == 1
+
+    # ------------------------------------------------------------------ one meta-iteration
+    def sample(self, params: Params, tasks: Task, key: jax.Array, per_task_params: bool) -> Batch:
+        c = self.config
+        return rollout_tasks(self.env, self.policy, params, tasks, key, c.rollouts_per_task, c.horizon, per_task_params)
+
+    def adapt_tasks(self, params: Params, train: Batch) -> Params:
+        return jax.vmap(self.adapt, in_axes=(None, 0))(params, train)
+
+    def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""
+        key, task_key, train_key, test_key, update_key = jax.random.split(state.key, 5)
+        params = state.params
+        tasks = self.env.sample_tasks(task_key, self.config.num_tasks)
+        train = self.sample(params["policy"], tasks, train_key, per_task_params=False)
+        # theta_i for sampling D_test; its VJP is the second-order path of the outer gradient
+        adapted, adapt_vjp = jax.vjp(lambda p: self.adapt_tasks(p, train), params)
+        test = self.sample(adapted, tasks, test_key, per_task_params=True)
+        test_advantages = jax.vmap(self.outer_advantages)(test)
+        if self.single_outer_step:
+            # same gradient as jax.grad(self.outer_loss), without recomputing the inner step
+            surrogate = lambda a: jnp.mean(jax.vmap(self.adapted_surrogate)(a, test, test_advantages))
+            loss, adapted_grads = jax.value_and_grad(surrogate)(adapted)
+            (grads,) = adapt_vjp(adapted_grads)
+            new_params, opt_state = self.apply_gradients(params, state.opt_state, grads)
+            stats = {"outer_loss": loss, "grad_norm": optax.global_norm(grads)}
+        else:
+            new_params, opt_state, stats = self.update(params, state.opt_state, train, test, test_advantages, update_key)
+        metrics = {
+            "pre_return": jnp.mean(episode_returns(train)),
+            "post_return": jnp.mean(episode_returns(test)),
+            "env_steps": jnp.sum(train.valid) + jnp.sum(test.valid),
+            **stats,
+            **self.parameter_summaries(params),
+        }
+        return TrainState(new_params, opt_state, key, state.iteration + 1), metrics
+
+    def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:
+        out = {"log_std": jnp.mean(params["policy"]["log_std"]), "inner_lr_norm": optax.global_norm(self.inner_lr(params))}
+        if "offset" in params:
+            out["offset_norm"] = optax.global_norm(params["offset"])
+        return out

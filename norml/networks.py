@@ -1,0 +1,106 @@
+"""Networks as pure functions over parameter pytrees.
+
+Parameters are plain dicts and lists of arrays, so that every transform (grad, vmap, the
+inner-loop update, Adam, checkpointing) treats them as ordinary pytrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+
+Params = Any
+
+ACTIVATIONS = {
+    "tanh": jnp.tanh,
+    "relu": jax.nn.relu,
+    "identity": lambda x: x,
+}
+
+
+def init_mlp(key: jax.Array, sizes: Sequence[int], init_std: float) -> list[dict]:
+    """Dense layers `sizes[0] -> ... -> sizes[-1]`: truncated-normal weights, zero biases."""
+    layers = []
+    for key, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
+        w = init_std * jax.random.truncated_normal(key, -2.0, 2.0, (n_in, n_out))
+        layers.append({"w": w, "b": jnp.zeros(n_out)})
+    return layers
+
+
+def apply_mlp(layers: list[dict], x: jax.Array, activation: str) -> jax.Array:
+    """Hidden layers use `activation`; the output layer is linear."""
+    act = ACTIVATIONS[activation]
+    lead = x.shape[:-1]
+    x = x.reshape(-1, x.shape[-1])  # 2-D matmuls: XLA's CPU dots need no layout transposes then
+    for layer in layers[:-1]:
+        x = act(x @ layer["w"] + layer["b"])
+    last = layers[-1]
+    return (x @ last["w"] + last["b"]).reshape(*lead, -1)
+
+
+@dataclass(frozen=True)
+class GaussianPolicy:
+    """pi_theta(a|s) = N(mu_theta(s), diag(exp(log_std))^2), log-std as standalone variables."""
+
+    observation_size: int
+    action_size: int
+    hidden: tuple[int, ...] = (50, 50)
+    activation: str = "tanh"
+    log_std_init: float = 0.0
+    shared_log_std: bool = False  # the reference's single scalar for all action dims
+    init_std: float = 0.1
+
+    def init(self, key: jax.Array) -> Params:
+        sizes = (self.observation_size, *self.hidden, self.action_size)
+        log_std_size = 1 if self.shared_log_std else self.action_size
+        return {
+            "mean": init_mlp(key, sizes, self.init_std),
+            "log_std": jnp.full((log_std_size,), self.log_std_init, dtype=jnp.result_type(float)),
+        }
+
+    def mean(self, params: Params, x: jax.Array) -> jax.Array:
+        return apply_mlp(params["mean"], x, self.activation)
+
+    def log_std(self, params: Params) -> jax.Array:
+        return jnp.broadcast_to(params["log_std"], (self.action_size,))
+
+    def sample(self, params: Params, x: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """An action for the (normalized) observation `x` and its log-probability."""
+        mean = self.mean(params, x)
+        log_std = self.log_std(params)
+        noise = jax.random.normal(key, mean.shape, mean.dtype)
+        action = mean + jnp.exp(log_std) * noise
+        log_prob = -0.5 * jnp.sum(noise**2, -1) - jnp.sum(log_std) - 0.5 * self.action_size * math.log(2 * math.pi)
+        return action, log_prob
+
+    def log_prob(self, params: Params, x: jax.Array, action: jax.Array) -> jax.Array:
+        mean = self.mean(params, x)
+        log_std = self.log_std(params)
+        z = (action - mean) * jnp.exp(-log_std)
+        return -0.5 * jnp.sum(z**2, -1) - jnp.sum(log_std) - 0.5 * self.action_size * math.log(2 * math.pi)
+
+
+@dataclass(frozen=True)
+class AdvantageNetwork:
+    """The learned advantage A_psi(s, a, s'), fed the raw concatenation [s', s, a]."""
+
+    observation_size: int
+    action_size: int
+    hidden: tuple[int, ...] = (50, 50)
+    activation: str = "relu"
+    init_std: float = 0.1
+
+    @property
+    def input_size(self) -> int:
+        return 2 * self.observation_size + self.action_size
+
+    def init(self, key: jax.Array) -> Params:
+        return init_mlp(key, (self.input_size, *self.hidden, 1), self.init_std)
+
+    def __call__(self, params: Params, x: jax.Array, action: jax.Array, x_next: jax.Array) -> jax.Array:
+        inputs = jnp.concatenate([x_next, x, action], axis=-1)
+        return apply_mlp(params, inputs, self.activation)[..., 0]

@@ -1,0 +1,64 @@
+"""Presets: the authors' hyperparameters per (env, algorithm), from their released configs.
+
+`resolve_config` builds the config a run uses: defaults, then the env's batch settings, then
+the (env, algo) preset, then a config file, then command-line overrides; then validation.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from norml.config import ConfigError, TrainConfig, apply_overrides, validate
+
+# Batch sizes, horizons and discounts of the reference.
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "point-shaped": dict(num_tasks=10, rollouts_per_task=25, horizon=10, discount=0.9),
+    "point-sparse": dict(num_tasks=10, rollouts_per_task=25, horizon=100, discount=0.9),
+}
+
+
+def _inner(lr: float, kind: str, **rest) -> dict[str, Any]:
+    return dict(inner_lr_init=lr, inner_lr_type=kind, **rest)
+
+
+_RATIO = dict(inner_surrogate="ratio")  # the reference's MAML inner loss form
+_DR = dict(inner_lr_init=0.0, inner_lr_type="fixed")
+
+# (env, algo) -> the reference's alpha, alpha type, beta and initial log-std.
+PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    ("point-shaped", "maml"): dict(**_inner(0.02, "per_parameter"), **_RATIO, outer_lr=7e-3, log_std_init=-3.0),
+    ("point-shaped", "maml-offset"): dict(**_inner(0.1, "per_parameter"), **_RATIO, outer_lr=3e-3, log_std_init=-3.0),
+    ("point-shaped", "maml-laf"): dict(**_inner(0.7, "fixed"), outer_lr=6e-4, log_std_init=-3.25),
+    ("point-shaped", "norml"): dict(**_inner(10.0, "fixed"), outer_lr=6e-3, log_std_init=-0.75),
+    # no DR config in the reference: ours, with the MAML preset's beta
+    ("point-shaped", "dr"): dict(**_DR, outer_lr=7e-3, log_std_init=-1.0),
+    ("point-sparse", "maml"): dict(**_inner(1e-4, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-1.25),
+    ("point-sparse", "maml-offset"): dict(**_inner(7.0, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-0.5),
+    ("point-sparse", "maml-laf"): dict(**_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
+    ("point-sparse", "norml"): dict(**_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
+    ("point-sparse", "dr"): dict(**_DR, outer_lr=2e-3, log_std_init=-1.0),
+}
+
+
+def preset_names() -> list[str]:
+    return [f"{env}/{algo}" for env, algo in PRESETS]
+
+
+def resolve_config(
+    env: str,
+    algo: str,
+    file_fields: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> TrainConfig:
+    """The fully resolved, validated config for training `algo` on `env`."""
+    config = TrainConfig(env=env, algo=algo)
+    validate(config)  # unknown env or algorithm names fail first, with their own message
+    if (env, algo) not in PRESETS:
+        raise ConfigError(f"no preset for env {env!r} with algo {algo!r}; presets: {', '.join(preset_names())}")
+    for source in (file_fields or {}, overrides or {}):
+        for key in ("env", "algo"):
+            if key in source and source[key] != getattr(config, key):
+                raise ConfigError(f"{key} {source[key]!r} conflicts with the run's {key} {getattr(config, key)!r}")
+    for source in (ENV_DEFAULTS[env], PRESETS[(env, algo)], file_fields or {}, overrides or {}):
+        config = apply_overrides(config, source)
+    return validate(config)

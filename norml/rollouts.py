@@ -1,0 +1,98 @@
+"""Sampling K episodes per task for a batch of tasks in one traced computation.
+
+Layout of every array: [task, rollout, time, ...]. Each rollout is one episode of at most H
+steps; once it terminates, the env state is frozen and the remaining steps are masked out
+(`valid` is False), so K rollouts are exactly K episodes and nothing partial is dropped.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from norml.envs.base import Env, Task
+from norml.networks import GaussianPolicy, Params
+
+
+class Transitions(NamedTuple):
+    """What a reward-free adaptation step may see: (s, a, s') and the validity mask."""
+
+    observations: jax.Array  # [..., H, obs] physical units
+    actions: jax.Array  # [..., H, act] the unclipped samples that were scored
+    next_observations: jax.Array  # [..., H, obs]
+    valid: jax.Array  # [..., H] bool: the step happened (the episode had not ended before it)
+
+
+class Batch(NamedTuple):
+    transitions: Transitions
+    rewards: jax.Array  # [..., H], zero where not valid
+    terminated: jax.Array  # [..., H] bool: true episode end at this step (not truncation)
+    log_probs: jax.Array  # [..., H] log pi(a|s) of the sampling policy, at sampling time
+    info: dict = {}  # [..., H, ...] per-step extras reported by the env (StepResult.info)
+
+    @property
+    def valid(self) -> jax.Array:
+        return self.transitions.valid
+
+
+def episode_returns(batch: Batch) -> jax.Array:
+    """Undiscounted return of every episode: [..., K]."""
+    return jnp.sum(batch.rewards, axis=-1)
+
+
+def rollout_task(
+    env: Env,
+    policy: GaussianPolicy,
+    params: Params,
+    task: Task,
+    key: jax.Array,
+    num_rollouts: int,
+    horizon: int,
+) -> Batch:
+    """K episodes of one task under one policy: arrays shaped [K, H, ...]."""
+    reset_key, step_key = jax.random.split(key)
+    states, observations = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, num_rollouts), task)
+    alive = jnp.ones((num_rollouts,), bool)
+
+    def one_step(carry, key):
+        states, observations, alive = carry
+        x = env.normalize_observation(observations)
+        actions, log_probs = policy.sample(params, x, key)  # batched over the K rollouts
+        result = jax.vmap(env.step, in_axes=(0, 0, None))(states, actions, task)
+        keep = lambda new, old: jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 1)), new, old)
+        next_states = jax.tree_util.tree_map(keep, result.state, states)
+        next_observations = keep(result.observation, observations)
+        rewards = jnp.where(alive, result.reward, 0.0)
+        terminated = alive & result.terminated
+        out = (observations, actions, next_observations, alive, rewards, terminated, log_probs, result.info)
+        return (next_states, next_observations, alive & ~terminated), out
+
+    _, out = jax.lax.scan(one_step, (states, observations, alive), jax.random.split(step_key, horizon))
+    # scan stacks time first: [H, K, ...] -> [K, H, ...]
+    obs, actions, next_obs, valid, rewards, terminated, log_probs, info = jax.tree_util.tree_map(
+        lambda a: jnp.swapaxes(a, 0, 1), out
+    )
+    return Batch(Transitions(obs, actions, next_obs, valid), rewards, terminated, log_probs, info)
+
+
+def rollout_tasks(
+    env: Env,
+    policy: GaussianPolicy,
+    params: Params,
+    tasks: Task,
+    key: jax.Array,
+    num_rollouts: int,
+    horizon: int,
+    per_task_params: bool,
+) -> Batch:
+    """K episodes for every task: arrays shaped [M, K, H, ...].
+
+    With `per_task_params` the leaves of `params` carry a leading task axis (adapted policies);
+    otherwise one policy (the meta-policy) explores every task.
+    """
+    num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
+    keys = jax.random.split(key, num_tasks)
+    fn = lambda p, t, k: rollout_task(env, policy, p, t, k, num_rollouts, horizon)
+    return jax.vmap(fn, in_axes=(0 if per_task_params else None, 0, 0))(params, tasks, keys)
