@@ -1,3 +1,7 @@
 """norml: No-Reward Meta Learning (Yang et al., AAMAS 2019) in JAX."""
 
 __version__ = "0.1.0"
+
+from norml.gymnasium_registry import register_gymnasium_envs as _register_gymnasium_envs
+
+_register_gymnasium_envs()  # the norml/... Gymnasium ids exist once norml is imported

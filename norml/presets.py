@@ -14,6 +14,8 @@ from norml.config import ConfigError, TrainConfig, apply_overrides, validate
 ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "point-shaped": dict(num_tasks=10, rollouts_per_task=25, horizon=10, discount=0.9),
     "point-sparse": dict(num_tasks=10, rollouts_per_task=25, horizon=100, discount=0.9),
+    "cartpole-sensor": dict(num_tasks=10, rollouts_per_task=25, horizon=500, discount=0.97),
+    "halfcheetah-motor": dict(num_tasks=4, rollouts_per_task=50, horizon=1000, discount=0.99),
 }
 
 
@@ -23,6 +25,12 @@ def _inner(lr: float, kind: str, **rest) -> dict[str, Any]:
 
 _RATIO = dict(inner_surrogate="ratio")  # the reference's MAML inner loss form
 _DR = dict(inner_lr_init=0.0, inner_lr_type="fixed")
+# the reference's cheetah networks: a linear policy (14-100-6, identity), a 50-1 ReLU A_psi,
+# whitened baseline targets (the paper's 2x50 tanh: policy_hidden=50,50 policy_activation=tanh)
+_CHEETAH = dict(
+    policy_hidden=(100,), policy_activation="identity", advantage_hidden=(50,), advantage_activation="relu",
+    whiten_baseline_targets=True,
+)
 
 # (env, algo) -> the reference's alpha, alpha type, beta and initial log-std.
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
@@ -37,6 +45,17 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("point-sparse", "maml-laf"): dict(**_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
     ("point-sparse", "norml"): dict(**_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
     ("point-sparse", "dr"): dict(**_DR, outer_lr=2e-3, log_std_init=-1.0),
+    # the table's DR values; the shipped DR checkpoint used outer_lr=3.1e-3, log_std_init=-1.02
+    ("cartpole-sensor", "dr"): dict(**_DR, outer_lr=2e-4, log_std_init=-4.0),
+    ("cartpole-sensor", "maml"): dict(**_inner(1e-2, "per_parameter"), **_RATIO, outer_lr=1e-2, log_std_init=-0.5),
+    ("cartpole-sensor", "maml-offset"): dict(**_inner(0.1, "per_parameter"), **_RATIO, outer_lr=4e-4, log_std_init=-3.5),
+    ("cartpole-sensor", "maml-laf"): dict(**_inner(1e-5, "per_parameter"), outer_lr=3e-3, log_std_init=-0.5),
+    ("cartpole-sensor", "norml"): dict(**_inner(7e-4, "per_parameter"), outer_lr=3e-4, log_std_init=-3.5),
+    ("halfcheetah-motor", "dr"): dict(**_DR, **_CHEETAH, outer_lr=1.2e-3, log_std_init=-1.61),
+    ("halfcheetah-motor", "maml"): dict(**_inner(4.5e-4, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=8.7e-5, log_std_init=-1.17),
+    ("halfcheetah-motor", "maml-offset"): dict(**_inner(5e-5, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=1.5e-4, log_std_init=-0.8),
+    ("halfcheetah-motor", "maml-laf"): dict(**_inner(3e-5, "fixed"), **_CHEETAH, outer_lr=5e-4, log_std_init=-1.5),
+    ("halfcheetah-motor", "norml"): dict(**_inner(3e-5, "fixed"), **_CHEETAH, outer_lr=5e-4, log_std_init=-1.9),
 }
 
 
@@ -52,7 +71,9 @@ def resolve_config(
 ) -> TrainConfig:
     """The fully resolved, validated config for training `algo` on `env`."""
     config = TrainConfig(env=env, algo=algo)
-    validate(config)  # unknown env or algorithm names fail first, with their own message
+    # unknown env or algorithm names fail first, with their own message (with the preset
+    # applied: a bare dr config would break dr's own alpha = 0 rule)
+    validate(config.replace(**PRESETS.get((env, algo), {})))
     if (env, algo) not in PRESETS:
         raise ConfigError(f"no preset for env {env!r} with algo {algo!r}; presets: {', '.join(preset_names())}")
     for source in (file_fields or {}, overrides or {}):

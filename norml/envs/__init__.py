@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Callable
 
 from norml.envs.base import Env, EnvState, StepResult, Task
+from norml.envs.cartpole import CartpoleSensorEnv, CartpoleTask
 from norml.envs.point import PointEnv, PointTask
 
 if TYPE_CHECKING:
@@ -15,7 +16,17 @@ if TYPE_CHECKING:
 _REGISTRY: dict[str, Callable[["TrainConfig | None"], Env]] = {
     "point-shaped": lambda config: PointEnv(sparse=False),
     "point-sparse": lambda config: PointEnv(sparse=True),
+    "cartpole-sensor": lambda config: CartpoleSensorEnv(
+        reference_observation=config is not None and config.cartpole_reference_observation
+    ),
+    "halfcheetah-motor": lambda config: _halfcheetah(config),
 }
+
+
+def _halfcheetah(config):
+    from norml.envs.halfcheetah import make as make_halfcheetah  # MuJoCo itself loads on first step
+
+    return make_halfcheetah(config)
 
 ENV_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
@@ -35,4 +46,4 @@ def make(name: str, config: "TrainConfig | None" = None) -> Env:
     return factory(config)
 
 
-__all__ = ["Env", "EnvState", "StepResult", "Task", "PointEnv", "PointTask", "ENV_NAMES", "make"]
+__all__ = ["Env", "EnvState", "StepResult", "Task", "PointEnv", "PointTask", "CartpoleSensorEnv", "CartpoleTask", "ENV_NAMES", "make"]

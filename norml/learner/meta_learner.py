@@ -203,7 +203,7 @@ class MetaLearner:
             else:
                 data = tree_map(lambda a: a[indices], (train, test, test_advantages))
             loss, grads = jax.value_and_grad(self.outer_loss)(params, *data)
-            return self.apply_gradients(params, opt_state, grads), (loss, optax.global_norm(grads))
+            return self.apply_gradients(params, opt_state, grads), (loss, optax.tree.norm(grads))
 
         def epoch(carry, key):
             order = jax.random.permutation(key, c.num_tasks) if c.ppo_minibatches > 1 else jnp.arange(c.num_tasks)
@@ -243,7 +243,7 @@ class MetaLearner:
             loss, adapted_grads = jax.value_and_grad(surrogate)(adapted)
             (grads,) = adapt_vjp(adapted_grads)
             new_params, opt_state = self.apply_gradients(params, state.opt_state, grads)
-            stats = {"outer_loss": loss, "grad_norm": optax.global_norm(grads)}
+            stats = {"outer_loss": loss, "grad_norm": optax.tree.norm(grads)}
         else:
             new_params, opt_state, stats = self.update(params, state.opt_state, train, test, test_advantages, update_key)
         metrics = {
@@ -256,7 +256,7 @@ class MetaLearner:
         return TrainState(new_params, opt_state, key, state.iteration + 1), metrics
 
     def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:
-        out = {"log_std": jnp.mean(params["policy"]["log_std"]), "inner_lr_norm": optax.global_norm(self.inner_lr(params))}
+        out = {"log_std": jnp.mean(params["policy"]["log_std"]), "inner_lr_norm": optax.tree.norm(self.inner_lr(params))}
         if "offset" in params:
-            out["offset_norm"] = optax.global_norm(params["offset"])
+            out["offset_norm"] = optax.tree.norm(params["offset"])
         return out

@@ -1,0 +1,5 @@
+import sys
+
+from norml.cli import main
+
+sys.exit(main())

@@ -1,0 +1,156 @@
+"""The `norml` command line."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+from norml.algorithms import ALGORITHMS
+from norml.config import ConfigError, TrainConfig, field_help, load_config_file
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, not usage + traceback
+        raise CliError(message)
+
+
+def _env_names() -> tuple[str, ...]:
+    from norml.envs import ENV_NAMES
+
+    return ENV_NAMES
+
+
+def _overview() -> str:
+    from norml.presets import preset_names
+
+    algos = "\n".join(f"  {a.name:<12} {a.paper_name:<18} {a.summary}" for a in ALGORITHMS.values())
+    return (
+        f"environments:\n  {', '.join(_env_names())}\n\nalgorithms:\n{algos}\n\n"
+        f"presets (env/algo, the reference's hyperparameters):\n  {', '.join(preset_names())}"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="norml",
+        description="No-Reward Meta Learning (NoRML) and MAML-RL in JAX.",
+        epilog=_overview(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    train = sub.add_parser(
+        "train",
+        help="meta-train a policy",
+        description="Meta-train ALGO on ENV from its preset; any config field can be overridden.",
+        epilog=_overview() + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n" + field_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    train.add_argument("--env", required=True, help="environment: " + ", ".join(_env_names()))
+    train.add_argument("--algo", required=True, help="algorithm: " + ", ".join(ALGORITHMS))
+    train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
+    train.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
+    train.add_argument("--force", action="store_true", help="reuse an output directory that holds a run")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    group = train.add_argument_group("config fields (override the preset)")
+    for f in fields(TrainConfig):
+        if f.name in ("env", "algo"):
+            continue
+        shown = f.name in ("iterations", "seed")  # the common ones in usage; all are listed below
+        group.add_argument(
+            "--" + f.name.replace("_", "-"),
+            dest="field_" + f.name,
+            metavar=f.name[0].upper() if shown else "V",
+            help=f.metadata["doc"] if shown else argparse.SUPPRESS,
+        )
+    sub.add_parser("presets", help="list the presets and their values")
+    return parser
+
+
+def _train(args) -> int:
+    from norml.presets import resolve_config
+    from norml.training.train import RunDirError, prepare_run_dir, train
+
+    file_fields = load_config_file(args.config) if args.config else {}
+    overrides = {
+        name[len("field_") :]: value
+        for name, value in vars(args).items()
+        if name.startswith("field_") and value is not None
+    }
+    config = resolve_config(args.env, args.algo, file_fields, overrides)
+    out = args.out or str(
+        Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    )
+    try:
+        prepare_run_dir(out, args.force)  # refuse a used or unwritable directory before any work
+    except RunDirError as exc:
+        raise CliError(str(exc)) from None
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
+
+    def on_chunk(rows):
+        if bar is not None:
+            last = rows[-1]
+            bar.set_postfix(pre=f"{last['pre_return']:.3f}", post=f"{last['post_return']:.3f}", refresh=False)
+            bar.update(len(rows))
+
+    try:
+        result = train(config, out, force=True, on_chunk=on_chunk)
+    finally:
+        if bar is not None:
+            bar.close()
+    last = result.metrics[-1]
+    window = min(50, len(result.metrics))
+    steps_per_second = last["env_steps"] / max(result.wall_seconds, 1e-9)
+    print(
+        f"done: {config.algo} on {config.env}, {len(result.metrics)} iterations in {result.wall_seconds:.1f} s "
+        f"(first call incl. compile {result.compile_seconds:.1f} s), {last['env_steps']:,} env steps "
+        f"({steps_per_second:,.0f}/s)\n"
+        f"  pre_return {result.final('pre_return', window):.4f}, post_return {result.final('post_return', window):.4f}"
+        f" (mean of the last {window} iterations)\n"
+        f"  wrote {result.out_dir}/config.json and metrics.jsonl"
+    )
+    return 0
+
+
+def _presets() -> int:
+    from norml.presets import ENV_DEFAULTS, PRESETS
+
+    for (env, algo), values in PRESETS.items():
+        shown = ", ".join(f"{k}={v}" for k, v in {**ENV_DEFAULTS[env], **values}.items())
+        print(f"{env}/{algo}: {shown}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command == "train":
+            return _train(args)
+        if args.command == "presets":
+            return _presets()
+        parser.print_help()
+        return EXIT_USAGE
+    except (CliError, ConfigError) as exc:
+        print(f"norml: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("norml: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

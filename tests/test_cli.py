@@ -1,0 +1,123 @@
+"""The `norml` command line: outputs, help, and one-line errors with exit code 2."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from norml.cli import main
+
+
+def run_cli(args, capsys):
+    code = main(args)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, _ = run_cli(
+        ["train", "--env", "point-shaped", "--algo", "maml", "--iterations", "4", "--seed", "3", "--out", str(out),
+         "--num-tasks", "2", "--rollouts-per-task", "3", "--quiet"],
+        capsys,
+    )
+    assert code == 0
+    config = json.loads((out / "config.json").read_text())["config"]
+    assert config["seed"] == 3 and config["iterations"] == 4 and config["num_tasks"] == 2
+    assert config["inner_lr_type"] == "per_parameter" and config["outer_lr"] == 7e-3  # the maml preset
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    for key in ("pre_return", "post_return", "env_steps", "wall_time"):
+        assert all(isinstance(r[key], (int, float)) for r in rows)
+    assert "post_return" in stdout and "done:" in stdout
+
+
+def test_config_file_then_command_line_overrides(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('num_tasks = 2\nrollouts_per_task = 2\npolicy_hidden = [8]\nouter_lr = 0.5\n')
+    out = tmp_path / "run"
+    code, _, err = run_cli(
+        ["train", "--env", "point-sparse", "--algo", "norml", "--iterations", "1", "--config", str(cfg),
+         "--outer-lr", "0.01", "--horizon", "5", "--out", str(out), "--quiet"],
+        capsys,
+    )
+    assert code == 0, err
+    config = json.loads((out / "config.json").read_text())["config"]
+    assert config["policy_hidden"] == [8] and config["outer_lr"] == 0.01 and config["horizon"] == 5
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["train", "--env", "moon", "--algo", "norml"], "unknown env 'moon'"),
+        (["train", "--env", "point-shaped", "--algo", "reptile"], "unknown algorithm 'reptile'"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--outer-lr", "-1"], "outer_lr must be > 0"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--outer-lr", "nan"], "outer_lr must be finite"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--horizon", "0"], "horizon must be >= 1"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--rollouts-per-task", "0"], "rollouts_per_task must be >= 1"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--num-tasks", "ten"], "invalid value 'ten' for num_tasks"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--inner-lr-type", "meta"], "invalid value 'meta' for inner_lr_type"),
+        (["train", "--env", "point-shaped", "--algo", "dr", "--inner-lr-init", "0.1"], "takes no inner step"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--ppo-minibatches", "3"], "must divide num_tasks"),
+        (["train", "--env", "point-shaped", "--algo", "norml", "--no-such-field", "1"], "unrecognized arguments"),
+        (["train", "--env", "point-shaped"], "required"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_code_2(args, message, capsys, tmp_path):
+    code, _, err = run_cli(args + ["--out", str(tmp_path / "never")], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("norml: error:") and message in lines[0], err
+    assert not (tmp_path / "never").exists()
+
+
+def test_bad_config_files_are_refused(tmp_path, capsys):
+    cases = {"unknown.json": '{"outer_lr": 0.1, "learning_rate": 3}', "broken.json": '{"outer_lr": ', "list.json": "[1, 2]",
+             "type.toml": 'horizon = "long"\n'}
+    expected = {"unknown.json": "unknown config field 'learning_rate'", "broken.json": "not valid JSON",
+                "list.json": "must hold an object", "type.toml": "invalid value 'long' for horizon"}
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+        code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / name)], capsys)
+        assert code == 2 and expected[name] in err, (name, err)
+    code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / "missing.json")], capsys)
+    assert code == 2 and "cannot read config file" in err
+
+
+def test_existing_run_is_not_overwritten_without_force(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "--env", "point-shaped", "--algo", "norml", "--iterations", "1", "--num-tasks", "2",
+            "--rollouts-per-task", "2", "--out", str(out), "--quiet"]
+    assert run_cli(args, capsys)[0] == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, _, err = run_cli(args + ["--seed", "5"], capsys)
+    assert code == 2 and "already holds a run" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert run_cli(args + ["--seed", "5", "--force"], capsys)[0] == 0
+    assert json.loads((out / "config.json").read_text())["config"]["seed"] == 5
+
+
+def test_help_lists_envs_algorithms_and_fields(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    top = capsys.readouterr().out
+    for name in ("point-shaped", "point-sparse", "dr", "maml", "maml-offset", "maml-laf", "norml", "NoRML w/o LAF"):
+        assert name in top
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    for name in ("inner_lr_type", "ppo_epochs", "first_order", "log_std_init", "--iterations", "--seed", "--out"):
+        assert name in text
+
+
+def test_console_entry_point_runs_as_a_module():
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-m", "norml", "train", "--env", "nowhere", "--algo", "norml"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "norml: error: unknown env 'nowhere'; choose one of: " + ", ".join(
+        __import__("norml.envs", fromlist=["ENV_NAMES"]).ENV_NAMES)
+    assert "Traceback" not in proc.stderr

@@ -1,0 +1,190 @@
+"""The meta-learner: the meta-gradient against finite differences, and the algorithms' contracts."""
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from norml.learner import MetaLearner
+from norml.presets import resolve_config
+
+tree_map = jax.tree_util.tree_map
+
+
+def tiny_learner(algo, **overrides):
+    base = dict(num_tasks=2, rollouts_per_task=3, horizon=4, policy_hidden=(4,), advantage_hidden=(3,), iterations=5)
+    if algo != "dr":
+        base.update(inner_lr_init=0.3)
+    base.update(overrides)
+    return MetaLearner.from_config(resolve_config("point-shaped", algo, overrides=base))
+
+
+def sampled_problem(learner, seed=0):
+    """Meta-params (with non-trivial offset and inner lrs) and fixed D_train, D_test, advantages."""
+    key = jax.random.key(seed)
+    params = learner.init_params(key)
+    perturb = lambda p, k: p + 0.1 * jax.random.normal(k, p.shape, p.dtype)
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    params = jax.tree_util.tree_unflatten(treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)))])
+    tasks = learner.env.sample_tasks(jax.random.key(seed + 1), learner.config.num_tasks)
+    sample = jax.jit(learner.sample, static_argnames="per_task_params")
+    train = sample(params["policy"], tasks, jax.random.key(seed + 2), per_task_params=False)
+    adapted = jax.jit(learner.adapt_tasks)(params, train)
+    test = sample(adapted, tasks, jax.random.key(seed + 3), per_task_params=True)
+    # old log-probs a little off the current ones, so the PPO ratio is not exactly 1
+    test = test._replace(log_probs=test.log_probs + 0.05 * jax.random.normal(jax.random.key(9), test.log_probs.shape))
+    advantages = jax.vmap(learner.outer_advantages)(test)
+    return params, train, test, advantages
+
+
+@pytest.mark.parametrize(
+    "algo, inner_lr_type, surrogate",
+    [
+        ("norml", "per_parameter", "logprob"),
+        ("norml", "scalar", "ratio"),
+        ("maml", "per_parameter", "ratio"),
+        ("maml-laf", "fixed", "logprob"),
+        ("maml-offset", "scalar", "logprob"),
+    ],
+)
+def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, surrogate):
+    with jax.enable_x64(True):
+        learner = tiny_learner(algo, inner_lr_type=inner_lr_type, inner_surrogate=surrogate)
+        params, train, test, advantages = sampled_problem(learner)
+        loss = jax.jit(lambda p: learner.outer_loss(p, train, test, advantages))
+        grads = jax.jit(jax.grad(loss))(params)
+        groups = {"policy", "offset", "inner_lr", "advantage"} & set(params)
+        expected_groups = {"policy"} | ({"offset"} if learner.algorithm.offset else set())
+        expected_groups |= {"inner_lr"} if inner_lr_type != "fixed" else set()
+        expected_groups |= {"advantage"} if learner.algorithm.learned_advantage else set()
+        assert groups == expected_groups
+        eps = 1e-6
+        # the ratio form's extra DiCE-like Hessian term is not the derivative of the loss value in
+        # theta (see test_ratio_surrogate_hessian_is_the_importance_weighted_one); other groups are
+        checked = groups - {"policy"} if surrogate == "ratio" else groups
+        for group in sorted(checked):
+            for trial in range(2):
+                key = jax.random.key(100 + trial)
+                leaves, treedef = jax.tree_util.tree_flatten(params[group])
+                direction = jax.tree_util.tree_unflatten(
+                    treedef, [jax.random.normal(k, l.shape, l.dtype) for k, l in zip(jax.random.split(key, len(leaves)), leaves)]
+                )
+                shifted = lambda s: {**params, group: tree_map(lambda p, d: p + s * d, params[group], direction)}
+                numeric = (loss(shifted(eps)) - loss(shifted(-eps))) / (2 * eps)
+                analytic = sum(jnp.vdot(g, d) for g, d in zip(jax.tree_util.tree_leaves(grads[group]), jax.tree_util.tree_leaves(direction)))
+                assert abs(float(analytic)) > 1e-8, f"{group}: no gradient"
+                np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-9, err_msg=group)
+
+
+def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
+    """Form "ratio" differentiates like -mean(A pi_theta / pi_theta0) with theta0 held at theta."""
+    from norml.learner.losses import inner_surrogate
+    from norml.networks import GaussianPolicy
+
+    with jax.enable_x64(True):
+        policy = GaussianPolicy(2, 2, hidden=(3,), log_std_init=-0.5)
+        theta0 = policy.init(jax.random.key(0))
+        x = jax.random.normal(jax.random.key(1), (20, 2))
+        a = jax.random.normal(jax.random.key(2), (20, 2))
+        adv = jax.random.normal(jax.random.key(3), (20,))
+        valid = jnp.arange(20) < 17
+        flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
+        grad_of = lambda form: jax.grad(lambda f: inner_surrogate(policy.log_prob(unravel(f), x, a), adv, valid, form))
+        np.testing.assert_allclose(grad_of("ratio")(flat0), grad_of("logprob")(flat0), rtol=1e-10)
+        anchor = policy.log_prob(theta0, x, a)
+        weighted = lambda f: -jnp.sum(jnp.where(valid, adv * jnp.exp(policy.log_prob(unravel(f), x, a) - anchor), 0.0)) / 17
+        v = jax.random.normal(jax.random.key(4), flat0.shape)
+        hvp = jax.jvp(grad_of("ratio"), (flat0,), (v,))[1]
+        eps = 1e-5
+        numeric = (jax.grad(weighted)(flat0 + eps * v) - jax.grad(weighted)(flat0 - eps * v)) / (2 * eps)
+        np.testing.assert_allclose(hvp, numeric, rtol=1e-5, atol=1e-9)
+        logprob_hvp = jax.jvp(grad_of("logprob"), (flat0,), (v,))[1]
+        assert float(jnp.max(jnp.abs(hvp - logprob_hvp))) > 1e-3  # the extra term is there
+
+
+def test_first_order_leaves_the_advantage_network_without_gradient():
+    with jax.enable_x64(True):
+        learner = tiny_learner("norml", first_order=True, inner_lr_type="scalar")
+        params, train, test, advantages = sampled_problem(learner)
+        grads = jax.jit(jax.grad(learner.outer_loss))(params, train, test, advantages)
+        assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree_util.tree_leaves(grads["advantage"]))
+        assert float(jnp.abs(grads["inner_lr"])) > 0  # alpha still learns: -sg(g) . dL/dtheta_i
+
+
+def test_reused_sampling_pass_gives_the_general_updates_gradient():
+    learner = tiny_learner("norml", inner_lr_type="per_parameter")
+    state = learner.init(jax.random.key(0))
+    fast_state, fast_metrics = jax.jit(learner.iteration)(state)
+    general = type(learner).single_outer_step
+    try:
+        type(learner).single_outer_step = property(lambda self: False)
+        slow_state, slow_metrics = jax.jit(learner.iteration)(state)
+    finally:
+        type(learner).single_outer_step = general
+    for a, b in zip(jax.tree_util.tree_leaves(fast_state.params), jax.tree_util.tree_leaves(slow_state.params)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(fast_metrics["grad_norm"], slow_metrics["grad_norm"], rtol=1e-4)
+
+
+def test_norml_adaptation_cannot_see_rewards():
+    learner = tiny_learner("norml")
+    params, train, _, _ = sampled_problem(learner)
+    other_rewards = train._replace(rewards=jax.random.normal(jax.random.key(5), train.rewards.shape) * 100)
+    adapt = jax.jit(learner.adapt_tasks)
+    a, b = adapt(params, train), adapt(params, other_rewards)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    # the same change does move MAML's adapted parameters (the check above can fail)
+    maml = tiny_learner("maml-offset")
+    params, train, _, _ = sampled_problem(maml)
+    adapt = jax.jit(maml.adapt_tasks)
+    moved = adapt(params, train._replace(rewards=train.rewards * -3.0 + 1.0))
+    same = adapt(params, train)
+    assert any(float(jnp.max(jnp.abs(x - y))) > 1e-6 for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same)))
+
+
+def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
+    learner = tiny_learner("norml", inner_lr_init=0.0)  # alpha = 0: adapted = theta + offset exactly
+    params = learner.init_params(jax.random.key(0))
+    params["offset"] = tree_map(lambda p: jnp.full_like(p, 0.25), params["offset"])
+    tasks = learner.env.sample_tasks(jax.random.key(1), 2)
+    sample = jax.jit(learner.sample, static_argnames="per_task_params")
+    train = sample(params["policy"], tasks, jax.random.key(2), per_task_params=False)
+    adapted = jax.jit(learner.adapt_tasks)(params, train)
+    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"])):
+        np.testing.assert_allclose(a, jnp.broadcast_to(p + 0.25, a.shape), rtol=1e-6)
+    test = sample(adapted, tasks, jax.random.key(3), per_task_params=True)
+    x_train = learner.env.normalize_observation(train.transitions.observations)
+    x_test = learner.env.normalize_observation(test.transitions.observations)
+    meta_plus_offset = tree_map(jnp.add, params["policy"], params["offset"])
+    np.testing.assert_allclose(train.log_probs, learner.policy.log_prob(params["policy"], x_train, train.transitions.actions), atol=1e-4)
+    np.testing.assert_allclose(test.log_probs, learner.policy.log_prob(meta_plus_offset, x_test, test.transitions.actions), atol=1e-4)
+    # and the iteration samples D_train with theta: the offset changes nothing before adaptation
+    state = learner.init(jax.random.key(4))
+    with_offset = state._replace(params={**state.params, "offset": params["offset"]})
+    iteration = jax.jit(learner.iteration)
+    _, m0 = iteration(state)
+    _, m1 = iteration(with_offset)
+    assert float(m0["pre_return"]) == float(m1["pre_return"])
+    assert float(m0["post_return"]) != float(m1["post_return"])
+
+
+def test_domain_randomization_does_not_adapt():
+    learner = tiny_learner("dr")
+    params, train, _, _ = sampled_problem(learner)
+    assert set(params) == {"policy"}
+    adapted = learner.adapt_tasks(params, train)
+    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"])):
+        np.testing.assert_array_equal(a, jnp.broadcast_to(p, a.shape))
+
+
+@pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
+def test_every_algorithm_iterates_with_finite_metrics(algo):
+    learner = tiny_learner(algo, ppo_epochs=2, ppo_minibatches=2)
+    state = learner.init(jax.random.key(0))
+    step = jax.jit(learner.iteration)
+    for _ in range(3):
+        state, metrics = step(state)
+    assert int(state.iteration) == 3
+    assert all(np.isfinite(float(v)) for v in metrics.values())

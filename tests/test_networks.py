@@ -1,0 +1,56 @@
+"""The Gaussian policy and the learned advantage network."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from norml.networks import AdvantageNetwork, GaussianPolicy, apply_mlp
+
+
+def test_log_prob_is_the_diagonal_gaussian_density():
+    policy = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3)
+    params = policy.init(jax.random.key(0))
+    params["log_std"] = jnp.array([-0.3, 0.4])
+    x = jax.random.normal(jax.random.key(1), (7, 3))
+    a = jax.random.normal(jax.random.key(2), (7, 2))
+    mu = np.asarray(policy.mean(params, x))
+    std = np.exp([-0.3, 0.4])
+    expected = np.sum(-0.5 * ((np.asarray(a) - mu) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi), -1)
+    np.testing.assert_allclose(policy.log_prob(params, x, a), expected, rtol=1e-5)
+
+
+def test_sample_reports_the_log_prob_of_its_own_action():
+    policy = GaussianPolicy(2, 2)
+    params = policy.init(jax.random.key(0))
+    x = jax.random.normal(jax.random.key(1), (11, 2))
+    action, log_prob = policy.sample(params, x, jax.random.key(3))
+    np.testing.assert_allclose(log_prob, policy.log_prob(params, x, action), rtol=1e-5, atol=1e-5)
+
+
+def test_log_std_is_per_dimension_by_default_and_shared_as_an_option():
+    assert GaussianPolicy(4, 3).init(jax.random.key(0))["log_std"].shape == (3,)
+    shared = GaussianPolicy(4, 3, shared_log_std=True)
+    params = shared.init(jax.random.key(0))
+    assert params["log_std"].shape == (1,)
+    assert shared.log_std(params).shape == (3,)
+
+
+def test_mlp_shapes_activation_and_init():
+    policy = GaussianPolicy(2, 2, hidden=(50, 50))
+    params = policy.init(jax.random.key(0))
+    assert [l["w"].shape for l in params["mean"]] == [(2, 50), (50, 50), (50, 2)]
+    assert all(float(jnp.max(jnp.abs(l["b"]))) == 0.0 for l in params["mean"])
+    assert float(jnp.max(jnp.abs(params["mean"][1]["w"]))) <= 0.2 + 1e-6  # truncated at 2 std
+    layers = [{"w": jnp.eye(2) * -1.0, "b": jnp.zeros(2)}, {"w": jnp.eye(2), "b": jnp.ones(2)}]
+    np.testing.assert_allclose(apply_mlp(layers, jnp.array([[1.0, -2.0]]), "relu"), [[1.0, 3.0]])
+
+
+def test_advantage_network_reads_next_state_state_action():
+    net = AdvantageNetwork(2, 2, hidden=(4,), activation="identity")
+    params = net.init(jax.random.key(0))
+    assert net.input_size == 6 and params[0]["w"].shape == (6, 4)
+    x, a, xn = jnp.array([[1.0, 2.0]]), jnp.array([[3.0, 4.0]]), jnp.array([[5.0, 6.0]])
+    w = params[0]["w"] @ params[1]["w"]  # identity activation: one linear map
+    np.testing.assert_allclose(net(params, x, a, xn), (jnp.array([[5.0, 6.0, 1.0, 2.0, 3.0, 4.0]]) @ w)[:, 0], rtol=1e-5)
