@@ -18,6 +18,7 @@ is the one to shard across devices.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
@@ -34,6 +35,32 @@ from norml.networks import AdvantageNetwork, GaussianPolicy, Params
 from norml.rollouts import Batch, Transitions, episode_returns, rollout_tasks
 
 tree_map = jax.tree_util.tree_map
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def policy_gradient(loss, theta: Params, advantage_params: Params, data) -> Params:
+    """grad_theta loss(theta, advantage_params, data): the inner step's policy gradient.
+
+    Its VJP (the second-order path of the meta-gradient) is one forward-over-reverse
+    Hessian-vector product of `loss` in (theta, advantage_params): for a cotangent v,
+    d/d(theta, psi) [v . grad_theta L] = H [v, 0] by the symmetry of second derivatives. XLA
+    runs this markedly faster than the default reverse-over-reverse VJP of the gradient.
+    """
+    return jax.grad(loss)(theta, advantage_params, data)
+
+
+def _policy_gradient_fwd(loss, theta, advantage_params, data):
+    return policy_gradient(loss, theta, advantage_params, data), (theta, advantage_params, data)
+
+
+def _policy_gradient_bwd(loss, residuals, v):
+    theta, advantage_params, data = residuals
+    full_gradient = lambda t, a: jax.grad(loss, argnums=(0, 1))(t, a, data)
+    _, (h_theta, h_advantage) = jax.jvp(full_gradient, (theta, advantage_params), (v, tree_map(jnp.zeros_like, advantage_params)))
+    return h_theta, h_advantage, tree_map(jnp.zeros_like, data)
+
+
+policy_gradient.defvjp(_policy_gradient_fwd, _policy_gradient_bwd)
 
 
 class TrainState(NamedTuple):
@@ -110,15 +137,22 @@ class MetaLearner:
         return jnp.asarray(self.config.inner_lr_init if self.algorithm.adapts else 0.0)
 
     # ------------------------------------------------------------------ inner step
-    def _inner_step(self, params: Params, transitions: Transitions, advantages: jax.Array) -> Params:
+    def _inner_loss(self, theta: Params, advantage_params: Params, data: tuple) -> jax.Array:
+        """L_inner(theta) of one task; A_psi's weights (or None) and the data are separate inputs."""
+        x, actions, x_next, valid, reward_advantages = data
+        log_probs = self.policy.log_prob(theta, x, actions)
+        if advantage_params is None:
+            advantages = reward_advantages
+        else:
+            advantages = jnp.where(valid, self.advantage_net(advantage_params, x, actions, x_next), 0.0)
+        return inner_surrogate(log_probs, advantages, valid, self.config.inner_surrogate)
+
+    def _inner_step(self, params: Params, transitions: Transitions, reward_advantages: jax.Array | None) -> Params:
         theta = params["policy"]
         x = self.env.normalize_observation(transitions.observations)
-
-        def inner_loss(theta):
-            log_probs = self.policy.log_prob(theta, x, transitions.actions)
-            return inner_surrogate(log_probs, advantages, transitions.valid, self.config.inner_surrogate)
-
-        grads = jax.grad(inner_loss)(theta)
+        x_next = self.env.normalize_observation(transitions.next_observations)
+        data = (x, transitions.actions, x_next, transitions.valid, reward_advantages)
+        grads = policy_gradient(self._inner_loss, theta, params.get("advantage"), data)
         if self.config.first_order:
             grads = jax.lax.stop_gradient(grads)
         alpha = self.inner_lr(params)
@@ -139,7 +173,7 @@ class MetaLearner:
     def adapt_without_rewards(self, params: Params, transitions: Transitions) -> Params:
         """NoRML's inner step for one task: sees (s, a, s') only; rewards cannot reach it."""
         assert self.algorithm.learned_advantage
-        return self._inner_step(params, transitions, self.learned_advantages(params, transitions))
+        return self._inner_step(params, transitions, None)
 
     def adapt_with_rewards(self, params: Params, transitions: Transitions, rewards: jax.Array) -> Params:
         """MAML's inner step for one task: reward advantages from the per-task baseline."""
