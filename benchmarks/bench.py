@@ -4,10 +4,12 @@
     python benchmarks/bench.py --envs point-shaped --algos norml --whole-process
 
 For each (env, algo): compile seconds of the training program, seconds per meta-iteration,
-training env-steps/s (every simulated step of D_train and D_test, M x K x H x 2 per iteration,
-counted whether or not an episode had already ended), and the env-steps/s of the bare jitted
-rollouts of the same M x K x H batch by the meta-policy. The ratio of the two is the figure to
-read: absolute numbers drift by 20-40 % between runs on shared machines.
+training env-steps/s (every simulated slot of D_train and D_test, M x K x H x 2 per iteration,
+whether or not its episode had already ended; and the real transitions alone), and the
+env-steps/s of the bare jitted rollouts of the same M x K x H batch by the meta-policy. For the
+half cheetah, also `mujoco.batch.Batch` alone on the same number of environments, and the
+ratio is training's real transitions/s over it. Ratios are the figures to read: absolute
+numbers drift by 20-40 % between runs on shared machines.
 """
 
 from __future__ import annotations
@@ -37,35 +39,45 @@ def _best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def measure(env: str, algo: str, iterations: int, repeats: int) -> dict:
-    config = resolve_config(env, algo, overrides={"iterations_per_call": iterations})
+def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict | None = None) -> dict:
+    config = resolve_config(env, algo, overrides={"iterations_per_call": iterations, **(overrides or {})})
     learner = MetaLearner.from_config(config)
     state = jax.jit(learner.init)(jax.random.key(0))
     runner = make_chunk_runner(learner, state)
     start = time.perf_counter()
     compiled = runner.lower(state, iterations).compile()
     compile_seconds = time.perf_counter() - start
-    jax.block_until_ready(compiled(state, iterations))  # warm-up
+    _, metrics = jax.block_until_ready(compiled(state, iterations))  # warm-up
     per_iteration = _best_of(lambda: compiled(state, iterations), repeats) / iterations
+    valid_steps = float(metrics["env_steps"][:iterations].sum()) / iterations
 
     tasks = learner.env.sample_tasks(jax.random.key(1), config.num_tasks)
     rollout = jax.jit(lambda key: learner.sample(state.params["policy"], tasks, key, per_task_params=False))
     jax.block_until_ready(rollout(jax.random.key(2)))
-    rollout_seconds = _best_of(lambda: rollout(jax.random.key(3)), repeats * 3)
+    rollout_seconds = _best_of(lambda: rollout(jax.random.key(3)), max(1, repeats))
 
     batch_steps = config.num_tasks * config.rollouts_per_task * config.horizon
-    train_rate = 2 * batch_steps / per_iteration
-    rollout_rate = batch_steps / rollout_seconds
-    return {
+    row = {
         "env": env,
         "algo": algo,
         "batch": f"{config.num_tasks}x{config.rollouts_per_task}x{config.horizon}",
         "compile_s": round(compile_seconds, 2),
         "s_per_iteration": round(per_iteration, 5),
-        "train_steps_per_s": round(train_rate),
-        "rollout_steps_per_s": round(rollout_rate),
-        "ratio": round(train_rate / rollout_rate, 3),
+        # every simulated slot of D_train and D_test (M x K x H x 2), and the real transitions
+        "train_steps_per_s": round(2 * batch_steps / per_iteration),
+        "train_valid_steps_per_s": round(valid_steps / per_iteration),
+        "rollout_steps_per_s": round(batch_steps / rollout_seconds),
     }
+    row["ratio"] = round(row["train_steps_per_s"] / row["rollout_steps_per_s"], 3)
+    if env == "halfcheetah-motor":
+        from norml.envs.halfcheetah import raw_batch_throughput
+
+        # the simulator alone at the policy's action noise (the gait sets the contact cost)
+        raw = raw_batch_throughput(config.num_tasks * config.rollouts_per_task, 300, config.sim_threads,
+                                   control_std=float(jax.numpy.exp(config.log_std_init)))
+        row["raw_mujoco_batch_steps_per_s"] = round(raw)
+        row["ratio"] = round(row["train_valid_steps_per_s"] / raw, 3)
+    return row
 
 
 def whole_process(env: str, algo: str, iterations: int) -> float:
@@ -91,16 +103,21 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"# {platform.node()} {os.cpu_count()} cpus, jax {jax.__version__} on {jax.default_backend()}")
-    header = ["env", "algo", "batch", "compile_s", "s_per_iteration", "train_steps_per_s", "rollout_steps_per_s", "ratio"]
+    header = ["env", "algo", "batch", "compile_s", "s_per_iteration", "train_steps_per_s", "train_valid_steps_per_s",
+              "rollout_steps_per_s", "raw_mujoco_batch_steps_per_s", "ratio"]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     rows = []
     for env in args.envs.split(","):
         for algo in args.algos.split(","):
-            iterations = args.iterations
-            row = measure(env, algo, iterations, args.repeats)
+            if env == "halfcheetah-motor":
+                # 400k env steps per iteration; a near-zero initial mean keeps every episode
+                # alive for all 1000 steps, so each simulated slot is a real transition
+                row = measure(env, algo, 1, 1, {"init_std": 1e-3})
+            else:
+                row = measure(env, algo, args.iterations, args.repeats)
             rows.append(row)
-            print("| " + " | ".join(str(row[k]) for k in header) + " |", flush=True)
+            print("| " + " | ".join(str(row.get(k, "")) for k in header) + " |", flush=True)
     if args.whole_process:
         for env in args.envs.split(","):
             for algo in args.algos.split(","):

@@ -70,9 +70,13 @@ class GaussianPolicy:
 
     def sample(self, params: Params, x: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """An action for the (normalized) observation `x` and its log-probability."""
+        noise = jax.random.normal(key, (*x.shape[:-1], self.action_size), x.dtype)
+        return self.act_with_noise(params, x, noise)
+
+    def act_with_noise(self, params: Params, x: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """mean + std * noise for standard-normal `noise`, and its log-probability."""
         mean = self.mean(params, x)
         log_std = self.log_std(params)
-        noise = jax.random.normal(key, mean.shape, mean.dtype)
         action = mean + jnp.exp(log_std) * noise
         log_prob = -0.5 * jnp.sum(noise**2, -1) - jnp.sum(log_std) - 0.5 * self.action_size * math.log(2 * math.pi)
         return action, log_prob

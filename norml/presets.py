@@ -34,7 +34,10 @@ _CHEETAH = dict(
 
 # (env, algo) -> the reference's alpha, alpha type, beta and initial log-std.
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
-    ("point-shaped", "maml"): dict(**_inner(0.02, "per_parameter"), **_RATIO, outer_lr=7e-3, log_std_init=-3.0),
+    # -A*logp, not the reference's ratio form: with it the meta-gradient blew up (norms > 1e3)
+    # and post_return fell to about -20 in 2 of 3 seeds (0 and 2) over 1000 iterations; with
+    # -A*logp all three end at -3.3 to -4.2. (maml-offset is better with the ratio form.)
+    ("point-shaped", "maml"): dict(**_inner(0.02, "per_parameter"), outer_lr=7e-3, log_std_init=-3.0),
     ("point-shaped", "maml-offset"): dict(**_inner(0.1, "per_parameter"), **_RATIO, outer_lr=3e-3, log_std_init=-3.0),
     ("point-shaped", "maml-laf"): dict(**_inner(0.7, "fixed"), outer_lr=6e-4, log_std_init=-3.25),
     ("point-shaped", "norml"): dict(**_inner(10.0, "fixed"), outer_lr=6e-3, log_std_init=-0.75),

@@ -56,10 +56,10 @@ def rollout_task(
     states, observations = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, num_rollouts), task)
     alive = jnp.ones((num_rollouts,), bool)
 
-    def one_step(carry, key):
+    def one_step(carry, noise):
         states, observations, alive = carry
         x = env.normalize_observation(observations)
-        actions, log_probs = policy.sample(params, x, key)  # batched over the K rollouts
+        actions, log_probs = policy.act_with_noise(params, x, noise)  # batched over the K rollouts
         result = jax.vmap(env.step, in_axes=(0, 0, None))(states, actions, task)
         keep = lambda new, old: jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 1)), new, old)
         next_states = jax.tree_util.tree_map(keep, result.state, states)
@@ -69,7 +69,9 @@ def rollout_task(
         out = (observations, actions, next_observations, alive, rewards, terminated, log_probs, result.info)
         return (next_states, next_observations, alive & ~terminated), out
 
-    _, out = jax.lax.scan(one_step, (states, observations, alive), jax.random.split(step_key, horizon))
+    # all action noise in one draw: far cheaper on CPU than H small draws inside the scan
+    noise = jax.random.normal(step_key, (horizon, num_rollouts, policy.action_size), observations.dtype)
+    _, out = jax.lax.scan(one_step, (states, observations, alive), noise)
     # scan stacks time first: [H, K, ...] -> [K, H, ...]
     obs, actions, next_obs, valid, rewards, terminated, log_probs, info = jax.tree_util.tree_map(
         lambda a: jnp.swapaxes(a, 0, 1), out

@@ -55,8 +55,9 @@ def _policy_gradient_fwd(loss, theta, advantage_params, data):
 
 def _policy_gradient_bwd(loss, residuals, v):
     theta, advantage_params, data = residuals
-    full_gradient = lambda t, a: jax.grad(loss, argnums=(0, 1))(t, a, data)
-    _, (h_theta, h_advantage) = jax.jvp(full_gradient, (theta, advantage_params), (v, tree_map(jnp.zeros_like, advantage_params)))
+    # tangent in theta only: psi's block of the HVP comes out of the same pass
+    full_gradient = lambda t: jax.grad(loss, argnums=(0, 1))(t, advantage_params, data)
+    _, (h_theta, h_advantage) = jax.jvp(full_gradient, (theta,), (v,))
     return h_theta, h_advantage, tree_map(jnp.zeros_like, data)
 
 
