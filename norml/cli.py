@@ -55,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_overview() + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n" + field_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    train.add_argument("--env", required=True, help="environment: " + ", ".join(_env_names()))
-    train.add_argument("--algo", required=True, help="algorithm: " + ", ".join(ALGORITHMS))
+    train.add_argument("--env", help="environment: " + ", ".join(_env_names()))
+    train.add_argument("--algo", help="algorithm: " + ", ".join(ALGORITHMS))
+    train.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
     train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
     train.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
     train.add_argument("--force", action="store_true", help="reuse an output directory that holds a run")
@@ -73,6 +74,18 @@ def build_parser() -> argparse.ArgumentParser:
             help=f.metadata["doc"] if shown else argparse.SUPPRESS,
         )
     sub.add_parser("presets", help="list the presets and their values")
+
+    ev = sub.add_parser("eval", help="held-out returns before and after adaptation, with 95 % CIs",
+                        description="Evaluate a run's checkpoint on its env's fixed held-out tasks.")
+    ev.add_argument("run_dir", metavar="DIR")
+    ev.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
+    ev.add_argument("--tasks", type=int, metavar="N", help="held-out tasks (default: the run's eval_tasks)")
+    ev.add_argument("--rollouts", default="1,5,25", metavar="K,K,...", help="rollouts to adapt from (default 1,5,25)")
+    ev.add_argument("--steps", type=int, default=1, metavar="S", help="adaptation steps (default 1)")
+    ev.add_argument("--episodes", type=int, metavar="E", help="episodes scoring each policy (default: K of training)")
+    ev.add_argument("--deterministic", action="store_true", help="score policies by their mean actions")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--json", metavar="OUT", help="write the results to this JSON file")
     return parser
 
 
@@ -80,25 +93,47 @@ def _train(args) -> int:
     from norml.presets import resolve_config
     from norml.training.train import RunDirError, prepare_run_dir, train
 
+    from norml.training import checkpoint
+
     file_fields = load_config_file(args.config) if args.config else {}
     overrides = {
         name[len("field_") :]: value
         for name, value in vars(args).items()
         if name.startswith("field_") and value is not None
     }
-    config = resolve_config(args.env, args.algo, file_fields, overrides)
-    out = args.out or str(
-        Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    )
-    try:
-        prepare_run_dir(out, args.force)  # refuse a used or unwritable directory before any work
-    except RunDirError as exc:
-        raise CliError(str(exc)) from None
+    if args.resume:
+        out = args.resume
+        if args.out and Path(args.out) != Path(out):
+            raise CliError("--resume continues a run in its own directory; drop --out")
+        try:
+            meta = checkpoint.read_meta(checkpoint.latest_dir(out))
+            stored = checkpoint.config_of(meta)
+        except checkpoint.CheckpointError as exc:
+            raise CliError(str(exc)) from None
+        for key, value in (("env", args.env), ("algo", args.algo)):
+            if value is not None and value != getattr(stored, key):
+                raise CliError(f"--{key} {value} does not match the run's {key} {getattr(stored, key)!r}")
+        from norml.config import apply_overrides, validate
+
+        config = validate(apply_overrides(apply_overrides(stored, file_fields), overrides))
+    else:
+        if not args.env or not args.algo:
+            raise CliError("train needs --env and --algo (or --resume DIR)")
+        config = resolve_config(args.env, args.algo, file_fields, overrides)
+        out = args.out or str(
+            Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+        )
+        try:
+            prepare_run_dir(out, args.force)  # refuse a used or unwritable directory before any work
+        except RunDirError as exc:
+            raise CliError(str(exc)) from None
     bar = None
     if not args.quiet:
         from tqdm import tqdm
 
         bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
+        if args.resume:
+            bar.update(meta["iteration"])
 
     def on_chunk(rows):
         if bar is not None:
@@ -107,7 +142,9 @@ def _train(args) -> int:
             bar.update(len(rows))
 
     try:
-        result = train(config, out, force=True, on_chunk=on_chunk)
+        result = train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
+    except (RunDirError, checkpoint.CheckpointError) as exc:
+        raise CliError(str(exc)) from None
     finally:
         if bar is not None:
             bar.close()
@@ -134,6 +171,37 @@ def _presets() -> int:
     return 0
 
 
+def _eval(args) -> int:
+    import json
+
+    from norml.evaluation import evaluate_run
+    from norml.training.checkpoint import CheckpointError
+
+    try:
+        rollouts = tuple(int(k) for k in args.rollouts.split(","))
+    except ValueError:
+        raise CliError(f"--rollouts must be a comma-separated list of integers, got {args.rollouts!r}") from None
+    for name, value in (("--rollouts", min(rollouts)), ("--steps", args.steps), ("--tasks", args.tasks or 1), ("--episodes", args.episodes or 1)):
+        if value < 1:
+            raise CliError(f"{name} must be >= 1, got {value}")
+    if args.json and Path(args.json).exists() and Path(args.json).is_dir():
+        raise CliError(f"--json {args.json!r} is a directory")
+    try:
+        report = evaluate_run(args.run_dir, args.checkpoint, args.tasks, rollouts, args.steps, args.episodes, args.deterministic, args.seed)
+    except CheckpointError as exc:
+        raise CliError(str(exc)) from None
+    print(f"{report['env']} {report['algo']}, {report['checkpoint']} (iteration {report['iteration']}): "
+          f"{report['heldout_tasks']} held-out tasks x {report['score_episodes']} episodes, "
+          f"{report['adapt_steps']} adaptation step(s){', deterministic' if report['deterministic'] else ''}")
+    print(f"{'K':>5}  {'pre-adaptation return':>26}  {'post-adaptation return':>26}")
+    for r in report["results"]:
+        print(f"{r['adapt_rollouts']:>5}  {r['pre_return']:>14.3f} +- {r['pre_return_ci95']:<8.3f}  "
+              f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -142,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "presets":
             return _presets()
+        if args.command == "eval":
+            return _eval(args)
         parser.print_help()
         return EXIT_USAGE
     except (CliError, ConfigError) as exc:

@@ -15,7 +15,8 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "point-shaped": dict(num_tasks=10, rollouts_per_task=25, horizon=10, discount=0.9),
     "point-sparse": dict(num_tasks=10, rollouts_per_task=25, horizon=100, discount=0.9),
     "cartpole-sensor": dict(num_tasks=10, rollouts_per_task=25, horizon=500, discount=0.97),
-    "halfcheetah-motor": dict(num_tasks=4, rollouts_per_task=50, horizon=1000, discount=0.99),
+    # the cheetah has two tasks: evaluate both, each with K = 50 rollouts
+    "halfcheetah-motor": dict(num_tasks=4, rollouts_per_task=50, horizon=1000, discount=0.99, eval_tasks=2),
 }
 
 

@@ -50,8 +50,13 @@ def rollout_task(
     key: jax.Array,
     num_rollouts: int,
     horizon: int,
+    deterministic: bool = False,
 ) -> Batch:
-    """K episodes of one task under one policy: arrays shaped [K, H, ...]."""
+    """K episodes of one task under one policy: arrays shaped [K, H, ...].
+
+    `deterministic` acts with the policy's mean (for evaluation); log-probs are then those of
+    the mean action.
+    """
     reset_key, step_key = jax.random.split(key)
     states, observations = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, num_rollouts), task)
     alive = jnp.ones((num_rollouts,), bool)
@@ -71,6 +76,8 @@ def rollout_task(
 
     # all action noise in one draw: far cheaper on CPU than H small draws inside the scan
     noise = jax.random.normal(step_key, (horizon, num_rollouts, policy.action_size), observations.dtype)
+    if deterministic:
+        noise = jnp.zeros_like(noise)
     _, out = jax.lax.scan(one_step, (states, observations, alive), noise)
     # scan stacks time first: [H, K, ...] -> [K, H, ...]
     obs, actions, next_obs, valid, rewards, terminated, log_probs, info = jax.tree_util.tree_map(
@@ -88,6 +95,7 @@ def rollout_tasks(
     num_rollouts: int,
     horizon: int,
     per_task_params: bool,
+    deterministic: bool = False,
 ) -> Batch:
     """K episodes for every task: arrays shaped [M, K, H, ...].
 
@@ -96,5 +104,5 @@ def rollout_tasks(
     """
     num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
     keys = jax.random.split(key, num_tasks)
-    fn = lambda p, t, k: rollout_task(env, policy, p, t, k, num_rollouts, horizon)
+    fn = lambda p, t, k: rollout_task(env, policy, p, t, k, num_rollouts, horizon, deterministic)
     return jax.vmap(fn, in_axes=(0 if per_task_params else None, 0, 0))(params, tasks, keys)

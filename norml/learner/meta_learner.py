@@ -148,7 +148,9 @@ class MetaLearner:
             advantages = jnp.where(valid, self.advantage_net(advantage_params, x, actions, x_next), 0.0)
         return inner_surrogate(log_probs, advantages, valid, self.config.inner_surrogate)
 
-    def _inner_step(self, params: Params, transitions: Transitions, reward_advantages: jax.Array | None) -> Params:
+    def _inner_step(
+        self, params: Params, transitions: Transitions, reward_advantages: jax.Array | None, with_offset: bool = True
+    ) -> Params:
         theta = params["policy"]
         x = self.env.normalize_observation(transitions.observations)
         x_next = self.env.normalize_observation(transitions.next_observations)
@@ -161,7 +163,7 @@ class MetaLearner:
             adapted = tree_map(lambda p, a, g: p - a * g, theta, alpha, grads)
         else:
             adapted = tree_map(lambda p, g: p - alpha * g, theta, grads)
-        if self.algorithm.offset:
+        if self.algorithm.offset and with_offset:
             adapted = tree_map(jnp.add, adapted, params["offset"])
         return adapted
 
@@ -171,12 +173,14 @@ class MetaLearner:
         x_next = self.env.normalize_observation(transitions.next_observations)
         return jnp.where(transitions.valid, self.advantage_net(params["advantage"], x, transitions.actions, x_next), 0.0)
 
-    def adapt_without_rewards(self, params: Params, transitions: Transitions) -> Params:
+    def adapt_without_rewards(self, params: Params, transitions: Transitions, with_offset: bool = True) -> Params:
         """NoRML's inner step for one task: sees (s, a, s') only; rewards cannot reach it."""
         assert self.algorithm.learned_advantage
-        return self._inner_step(params, transitions, None)
+        return self._inner_step(params, transitions, None, with_offset)
 
-    def adapt_with_rewards(self, params: Params, transitions: Transitions, rewards: jax.Array) -> Params:
+    def adapt_with_rewards(
+        self, params: Params, transitions: Transitions, rewards: jax.Array, with_offset: bool = True
+    ) -> Params:
         """MAML's inner step for one task: reward advantages from the per-task baseline."""
         assert self.algorithm.needs_rewards_to_adapt
         c = self.config
@@ -186,15 +190,19 @@ class MetaLearner:
         )
         if c.normalize_inner_advantages:
             advantages = normalize_advantages(advantages, transitions.valid)
-        return self._inner_step(params, transitions, advantages)
+        return self._inner_step(params, transitions, advantages, with_offset)
 
-    def adapt(self, params: Params, batch: Batch) -> Params:
-        """theta_i for one task from its D_train (shape [K, H, ...])."""
+    def adapt(self, params: Params, batch: Batch, with_offset: bool = True) -> Params:
+        """theta_i for one task from its D_train (shape [K, H, ...]).
+
+        `with_offset=False` for the later steps of a chained adaptation: the offset belongs to
+        the first step from the meta-policy only.
+        """
         if not self.algorithm.adapts:
             return params["policy"]
         if self.algorithm.learned_advantage:
-            return self.adapt_without_rewards(params, batch.transitions)
-        return self.adapt_with_rewards(params, batch.transitions, batch.rewards)
+            return self.adapt_without_rewards(params, batch.transitions, with_offset)
+        return self.adapt_with_rewards(params, batch.transitions, batch.rewards, with_offset)
 
     # ------------------------------------------------------------------ outer step
     def outer_advantages(self, batch: Batch) -> jax.Array:
@@ -255,12 +263,42 @@ class MetaLearner:
         return self.config.ppo_epochs == 1 and self.config.ppo_minibatches == 1
 
     # ------------------------------------------------------------------ one meta-iteration
-    def sample(self, params: Params, tasks: Task, key: jax.Array, per_task_params: bool) -> Batch:
+    def sample(
+        self, params: Params, tasks: Task, key: jax.Array, per_task_params: bool,
+        num_rollouts: int | None = None, deterministic: bool = False,
+    ) -> Batch:
         c = self.config
-        return rollout_tasks(self.env, self.policy, params, tasks, key, c.rollouts_per_task, c.horizon, per_task_params)
+        k = num_rollouts or c.rollouts_per_task
+        return rollout_tasks(self.env, self.policy, params, tasks, key, k, c.horizon, per_task_params, deterministic)
 
     def adapt_tasks(self, params: Params, train: Batch) -> Params:
         return jax.vmap(self.adapt, in_axes=(None, 0))(params, train)
+
+    def evaluate(
+        self, params: Params, tasks: Task, key: jax.Array, adapt_rollouts: int | None = None,
+        score_episodes: int | None = None, adapt_steps: int = 1, deterministic: bool = False,
+    ) -> dict[str, jax.Array]:
+        """Episode returns [M, E] of the meta-policy and of the policies adapted from K of its rollouts.
+
+        K = `adapt_rollouts` rollouts of the meta-policy per task feed the inner step; E =
+        `score_episodes` episodes score each policy (both default to rollouts_per_task, and then
+        the scored meta-policy episodes are the adaptation data, as in training). With
+        `adapt_steps` > 1 the adaptation chains: each further step samples K rollouts with the
+        current adapted policy and takes one more inner step (without the offset).
+        `deterministic` scores policies by their mean actions; adaptation data stay stochastic.
+        """
+        k = adapt_rollouts or self.config.rollouts_per_task
+        e = score_episodes or self.config.rollouts_per_task
+        keys = jax.random.split(key, 3)
+        pre = self.sample(params["policy"], tasks, keys[0], False, e, deterministic)
+        reuse = k == e and not deterministic
+        data = pre if reuse else self.sample(params["policy"], tasks, keys[1], False, k)
+        adapted = self.adapt_tasks(params, data)
+        for step in range(1, adapt_steps):
+            data = self.sample(adapted, tasks, jax.random.fold_in(keys[1], step), True, k)
+            adapted = jax.vmap(lambda a, b: self.adapt({**params, "policy": a}, b, with_offset=False))(adapted, data)
+        post = self.sample(adapted, tasks, keys[2], True, e, deterministic)
+        return {"pre_returns": episode_returns(pre), "post_returns": episode_returns(post)}
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""

@@ -1,4 +1,4 @@
-"""Training: the compiled loop, metrics and run directories."""
+"""Training: the compiled loop, metrics, evaluation and checkpoints."""
 
 from norml.training.train import TrainResult, train
 

@@ -22,7 +22,9 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
+from norml.evaluation import mean_and_half_width
 from norml.learner import MetaLearner, TrainState
+from norml.training import checkpoint
 
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
@@ -98,23 +100,67 @@ def run_metadata(config: TrainConfig) -> dict:
     }
 
 
-def iterate_training(config: TrainConfig) -> Iterator[tuple[TrainState, list[dict], float]]:
-    """Yields (state, metrics of the chunk, seconds of the chunk) chunk by chunk."""
+EVAL_SEED = 1_000_003  # evaluation draws its own randomness: it never shifts training's RNG
+
+
+def _boundaries(config: TrainConfig, done: int) -> int:
+    """The end of the next chunk: chunks stop at every evaluation and checkpoint iteration."""
+    end = min(done + config.iterations_per_call, config.iterations)
+    for every in (config.eval_every, config.checkpoint_every):
+        if every > 0:
+            end = min(end, (done // every + 1) * every)
+    return end
+
+
+def make_evaluator(learner: MetaLearner) -> Callable[[TrainState], dict]:
+    """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation."""
+    tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
+    run = jax.jit(lambda params, key: learner.evaluate(params, tasks, key))
+
+    def evaluate(state: TrainState) -> dict:
+        key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(state.iteration))
+        out = jax.device_get(run(state.params, key))
+        pre, pre_hw = mean_and_half_width(out["pre_returns"])
+        post, post_hw = mean_and_half_width(out["post_returns"])
+        return {"eval_pre_return": pre, "eval_pre_return_ci95": pre_hw, "eval_post_return": post, "eval_post_return_ci95": post_hw}
+
+    return evaluate
+
+
+def iterate_training(config: TrainConfig, state: TrainState | None = None) -> Iterator[tuple[TrainState, list[dict], float]]:
+    """Yields (state, metrics of the chunk, seconds of the chunk) chunk by chunk, from `state` if given."""
     learner = MetaLearner.from_config(config)
-    state = jax.jit(learner.init)(jax.random.key(config.seed))  # one compile, not ~100 eager ops
+    if state is None:
+        state = jax.jit(learner.init)(jax.random.key(config.seed))  # one compile, not ~100 eager ops
     runner = make_chunk_runner(learner, state)
-    done = 0
+    evaluate = make_evaluator(learner) if config.eval_every > 0 else None
+    done = int(state.iteration)
     while done < config.iterations:
-        n = min(config.iterations_per_call, config.iterations - done)
+        end = _boundaries(config, done)
         start = time.perf_counter()
-        state, buffers = runner(state, n)
+        state, buffers = runner(state, end - done)
         host = jax.device_get(buffers)
-        seconds = time.perf_counter() - start
-        rows = [{k: v[i].item() for k, v in host.items()} for i in range(n)]
+        rows = [{k: v[i].item() for k, v in host.items()} for i in range(end - done)]
         for i, row in enumerate(rows):
             row["iteration"] = done + i + 1
-        done += n
-        yield state, rows, seconds
+        done = end
+        if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
+            rows[-1].update(evaluate(state))  # the held-out returns of the parameters after `done` iterations
+        yield state, rows, time.perf_counter() - start
+
+
+def _read_metrics(path: Path, upto: int) -> list[dict]:
+    rows = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                break  # a line cut by a crash: everything after it is redone
+            if row.get("iteration", upto + 1) > upto:
+                break
+            rows.append(row)
+    return rows
 
 
 def train(
@@ -122,20 +168,39 @@ def train(
     out_dir: str | Path | None = None,
     force: bool = False,
     on_chunk: Callable[[list[dict]], None] | None = None,
+    resume: bool = False,
 ) -> TrainResult:
-    """Train `config`; with `out_dir`, write config.json and metrics.jsonl there."""
-    out = prepare_run_dir(out_dir, force) if out_dir is not None else None
-    if out is not None:
+    """Train `config`; with `out_dir`, write config.json, metrics.jsonl and checkpoints there.
+
+    With `resume`, continue the run in `out_dir` from its latest checkpoint: metrics rows after
+    the checkpoint are dropped and redone, so the result equals an uninterrupted run's.
+    """
+    out = Path(out_dir) if out_dir is not None else None
+    state, kept = None, []
+    if resume:
+        if out is None:
+            raise RunDirError("resume needs the run directory")
+        state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
+        kept = _read_metrics(out / "metrics.jsonl", int(state.iteration))
+        if len(kept) != int(state.iteration):
+            raise RunDirError(f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}")
+        write_json_atomic(out / "config.json", run_metadata(config))  # overrides given on resume are recorded
+        tmp = out / "metrics.jsonl.tmp"
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+        os.replace(tmp, out / "metrics.jsonl")
+    elif out is not None:
+        prepare_run_dir(out, force)
         write_json_atomic(out / "config.json", run_metadata(config))
-    metrics_file = open(out / "metrics.jsonl", "w") if out is not None else None
-    result = TrainResult(out, None)  # type: ignore[arg-type]
+    metrics_file = open(out / "metrics.jsonl", "a" if resume else "w") if out is not None else None
+    result = TrainResult(out, state, metrics=list(kept))  # type: ignore[arg-type]
+    env_steps = kept[-1]["env_steps"] if kept else 0
+    wall_offset = kept[-1]["wall_time"] if kept else 0.0
     start = time.perf_counter()
-    env_steps = 0
     try:
-        for chunk_index, (state, rows, seconds) in enumerate(iterate_training(config)):
+        for chunk_index, (state, rows, seconds) in enumerate(iterate_training(config, state)):
             if chunk_index == 0:
                 result.compile_seconds = seconds  # the first call compiles (and runs one chunk)
-            now = time.perf_counter() - start
+            now = wall_offset + time.perf_counter() - start
             for row in rows:
                 env_steps += int(row["env_steps"])
                 row["env_steps"] = env_steps
@@ -147,6 +212,9 @@ def train(
                     metrics_file.write(json.dumps(ordered) + "\n")
             if metrics_file is not None:
                 metrics_file.flush()
+                done = int(state.iteration)
+                if (config.checkpoint_every > 0 and done % config.checkpoint_every == 0) or done == config.iterations:
+                    checkpoint.save(out, state, config, keep=config.keep_checkpoints)
             result.state = state
             if on_chunk is not None:
                 on_chunk(rows)

@@ -1,0 +1,70 @@
+"""Confidence intervals for episode returns."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+
+def mean_and_half_width(values, confidence: float = 0.95) -> tuple[float, float]:
+    """Sample mean and the half-width of its Student-t confidence interval (nan for n < 2)."""
+    x = np.asarray(values, dtype=np.float64).ravel()
+    n = x.size
+    if n == 0:
+        return math.nan, math.nan
+    mean = float(x.mean())
+    if n < 2:
+        return mean, math.nan
+    sem = float(x.std(ddof=1)) / math.sqrt(n)
+    return mean, float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * sem
+
+
+def evaluate_run(
+    run_dir,
+    checkpoint_step: int | None = None,
+    num_tasks: int | None = None,
+    adapt_rollouts: tuple[int, ...] = (1, 5, 25),
+    adapt_steps: int = 1,
+    score_episodes: int | None = None,
+    deterministic: bool = False,
+    seed: int = 0,
+) -> dict:
+    """Held-out evaluation of a run's checkpoint: pre- vs post-adaptation returns for each K.
+
+    For each held-out task, the meta-policy is scored over E episodes; then it is adapted from
+    K of its rollouts (each K of `adapt_rollouts`) over `adapt_steps` inner steps and the
+    adapted policy is scored over E episodes. Means and 95 % Student-t half-widths run over all
+    tasks x episodes.
+    """
+    from pathlib import Path
+
+    import jax
+
+    from norml.learner import MetaLearner
+    from norml.training import checkpoint
+
+    run_dir = Path(run_dir)
+    path = (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(checkpoint_step)) if checkpoint_step is not None else checkpoint.latest_dir(run_dir)
+    if not path.is_dir():
+        steps = checkpoint.available(run_dir)
+        raise checkpoint.CheckpointError(f"no checkpoint at step {checkpoint_step} in {str(run_dir)!r}; available: {steps}")
+    state, config = checkpoint.load(path)
+    learner = MetaLearner.from_config(config)
+    n = num_tasks or config.eval_tasks
+    tasks = learner.env.heldout_tasks(n)
+    e = score_episodes or config.rollouts_per_task
+    rows = []
+    for k in adapt_rollouts:
+        run = jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic))
+        out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(seed), k)))
+        pre, pre_hw = mean_and_half_width(out["pre_returns"])
+        post, post_hw = mean_and_half_width(out["post_returns"])
+        rows.append({"adapt_rollouts": k, "pre_return": pre, "pre_return_ci95": pre_hw,
+                     "post_return": post, "post_return_ci95": post_hw})
+    return {
+        "run_dir": str(run_dir), "checkpoint": path.name, "iteration": int(state.iteration),
+        "env": config.env, "algo": config.algo, "heldout_tasks": n, "score_episodes": e,
+        "adapt_steps": adapt_steps, "deterministic": deterministic, "seed": seed, "results": rows,
+    }

@@ -1,0 +1,195 @@
+"""Checkpoints of the full training state: arrays in .npz, everything else in JSON.
+
+Layout of a run directory's `checkpoints/`:
+    step_000010/arrays.npz   every leaf of TrainState (params, Adam state, RNG key data), by path
+    step_000010/meta.json    iteration, config, package version, leaf shapes/dtypes, sha256 of arrays
+    latest                   the name of the newest complete checkpoint (replaced atomically)
+
+A checkpoint directory is written under a temporary name, flushed, then renamed, and only then
+does `latest` move: a crash at any moment leaves the previous checkpoint intact and current.
+Reading never unpickles (`allow_pickle=False`) and checks the hash, the version, the env, the
+algorithm and every leaf's path, shape and dtype against the state the config builds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+import norml
+from norml.config import TrainConfig, apply_overrides, validate
+from norml.learner import MetaLearner, TrainState
+
+FORMAT_VERSION = 1
+CHECKPOINT_DIR = "checkpoints"
+LATEST = "latest"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, damaged or incompatible; the message says which."""
+
+
+def _leaf_name(path) -> str:
+    return jax.tree_util.keystr(path)
+
+
+def _to_host(state: TrainState) -> dict[str, np.ndarray]:
+    state = state._replace(key=jax.random.key_data(state.key))
+    leaves = jax.tree_util.tree_flatten_with_path(state)[0]
+    return {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def step_name(iteration: int) -> str:
+    return f"step_{iteration:06d}"
+
+
+def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int = 3) -> Path:
+    """Write the checkpoint of `state` atomically and point `latest` at it; keep the newest `keep`."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    iteration = int(state.iteration)
+    arrays = _to_host(state)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    payload = buffer.getvalue()
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "norml_version": norml.__version__,
+        "iteration": iteration,
+        "config": config.to_dict(),
+        "arrays_sha256": hashlib.sha256(payload).hexdigest(),
+        "leaves": {name: [list(a.shape), str(a.dtype)] for name, a in arrays.items()},
+    }
+    final = root / step_name(iteration)
+    tmp = root / f".tmp-{step_name(iteration)}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    _write_file(tmp / "arrays.npz", payload)
+    _write_file(tmp / "meta.json", json.dumps(meta, indent=1).encode())
+    _fsync_dir(tmp)
+    if final.exists():  # a re-run of the same step (after a resume): replace it whole
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    _write_file(root / (LATEST + ".tmp"), final.name.encode())
+    os.replace(root / (LATEST + ".tmp"), root / LATEST)
+    _fsync_dir(root)
+    for old in sorted(p for p in root.glob("step_*") if p.is_dir())[:-keep] if keep > 0 else []:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def available(run_dir: str | Path) -> list[int]:
+    """Iterations of the complete checkpoints in a run directory, oldest first."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    steps = []
+    for p in root.glob("step_*"):
+        if (p / "meta.json").is_file() and (p / "arrays.npz").is_file():
+            try:
+                steps.append(int(p.name[len("step_") :]))
+            except ValueError:
+                pass
+    return sorted(steps)
+
+
+def latest_dir(run_dir: str | Path) -> Path:
+    root = Path(run_dir) / CHECKPOINT_DIR
+    pointer = root / LATEST
+    if not pointer.is_file():
+        raise CheckpointError(f"no checkpoint in {str(run_dir)!r} (missing {CHECKPOINT_DIR}/{LATEST})")
+    name = pointer.read_text().strip()
+    if not name.startswith("step_") or "/" in name or not (root / name).is_dir():
+        raise CheckpointError(f"{CHECKPOINT_DIR}/{LATEST} in {str(run_dir)!r} points to a missing checkpoint {name!r}")
+    return root / name
+
+
+def read_meta(checkpoint: Path) -> dict[str, Any]:
+    try:
+        meta = json.loads((checkpoint / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r}: unreadable meta.json ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {str(checkpoint)!r} has format {meta.get('format_version') if isinstance(meta, dict) else None!r}; "
+            f"this norml reads format {FORMAT_VERSION}"
+        )
+    return meta
+
+
+def config_of(meta: dict[str, Any]) -> TrainConfig:
+    try:
+        return validate(apply_overrides(TrainConfig(), meta["config"]))
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint config is not valid: {exc}") from None
+
+
+def load(checkpoint: str | Path, config: TrainConfig | None = None) -> tuple[TrainState, TrainConfig]:
+    """Restore a TrainState from a checkpoint directory, refusing anything that does not match."""
+    checkpoint = Path(checkpoint)
+    meta = read_meta(checkpoint)
+    stored = config_of(meta)
+    if config is not None:
+        for key in ("env", "algo"):
+            if getattr(stored, key) != getattr(config, key):
+                raise CheckpointError(
+                    f"checkpoint {str(checkpoint)!r} is for {key} {getattr(stored, key)!r}, not {getattr(config, key)!r}"
+                )
+    config = config or stored
+    try:
+        payload = (checkpoint / "arrays.npz").read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r}: cannot read arrays.npz ({exc.strerror})") from None
+    if hashlib.sha256(payload).hexdigest() != meta.get("arrays_sha256"):
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r} is corrupted: arrays.npz does not match its hash")
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except Exception as exc:  # a damaged zip, or an object array that would need pickle
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r}: arrays.npz is not a plain array archive ({exc})") from None
+
+    learner = MetaLearner.from_config(config)
+    template = jax.eval_shape(learner.init, jax.random.key(0))
+    template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
+    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    for path, spec in paths:
+        name = _leaf_name(path)
+        if name not in arrays:
+            raise CheckpointError(f"checkpoint {str(checkpoint)!r} lacks {name}: it was written by an incompatible config")
+        array = arrays.pop(name)
+        if array.shape != spec.shape or array.dtype != spec.dtype:
+            raise CheckpointError(
+                f"checkpoint {str(checkpoint)!r}: {name} is {array.dtype}{list(array.shape)}, "
+                f"expected {spec.dtype}{list(spec.shape)} (incompatible config or damaged file)"
+            )
+        leaves.append(array)
+    if arrays:
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r} has unexpected arrays: {', '.join(sorted(arrays))}")
+    state = jax.tree_util.tree_unflatten(treedef, leaves)
+    state = state._replace(key=jax.random.wrap_key_data(state.key))
+    if int(state.iteration) != meta.get("iteration"):
+        raise CheckpointError(f"checkpoint {str(checkpoint)!r}: iteration in meta.json and arrays disagree")
+    return jax.device_put(state), config

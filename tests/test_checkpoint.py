@@ -1,0 +1,186 @@
+"""Checkpoints, resume, held-out evaluation and confidence intervals."""
+
+import json
+import pickle
+
+import jax
+import numpy as np
+import pytest
+
+from norml.cli import main
+from norml.evaluation import mean_and_half_width
+from norml.presets import resolve_config
+from norml.training import checkpoint, train
+
+TIMING = {"wall_time"}
+
+
+def small(**overrides):
+    base = dict(iterations=30, num_tasks=4, rollouts_per_task=5, iterations_per_call=5, checkpoint_every=10,
+                eval_every=10, eval_tasks=3)
+    base.update(overrides)
+    return resolve_config("point-shaped", "norml", overrides=base)
+
+
+def rows(run_dir):
+    return [{k: v for k, v in json.loads(l).items() if k not in TIMING} for l in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+class Crash(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "run"
+    result = train(small(), out)
+    return out, result
+
+
+def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path):
+    full_dir, full = uninterrupted
+    out = tmp_path / "run"
+
+    def crash_after_25(chunk_rows):
+        if chunk_rows[-1]["iteration"] == 25:
+            raise Crash
+
+    with pytest.raises(Crash):
+        train(small(), out, on_chunk=crash_after_25)
+    assert checkpoint.available(out) == [10, 20]
+    assert len(rows(out)) == 25  # rows 21-25 were written after the last checkpoint
+    resumed = train(small(), out, resume=True)
+    assert rows(out) == rows(full_dir)
+    for a, b in zip(jax.tree_util.tree_leaves(resumed.state.params), jax.tree_util.tree_leaves(full.state.params)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(jax.random.key_data(resumed.state.key), jax.random.key_data(full.state.key))
+
+
+def test_evaluation_rows_hold_means_and_confidence_half_widths(uninterrupted):
+    full_dir, _ = uninterrupted
+    evaluated = [r for r in rows(full_dir) if "eval_post_return" in r]
+    assert [r["iteration"] for r in evaluated] == [10, 20, 30]
+    for r in evaluated:
+        assert r["eval_pre_return_ci95"] > 0 and r["eval_post_return_ci95"] > 0
+        assert -25 < r["eval_post_return"] < 0
+
+
+def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
+    full_dir, _ = uninterrupted
+    result = train(small(eval_every=0), tmp_path / "run")
+    strip = lambda rs: [{k: v for k, v in r.items() if not k.startswith("eval_")} for r in rs]
+    assert strip(rows(tmp_path / "run")) == strip(rows(full_dir))
+    assert "eval_post_return" not in result.metrics[-1]
+
+
+def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(uninterrupted, tmp_path, monkeypatch):
+    _, full = uninterrupted
+    out = tmp_path / "run"
+    config = small()
+    checkpoint.save(out, full.state._replace(iteration=full.state.iteration - 10), config)
+    real_write = checkpoint._write_file
+
+    def dying_write(path, data):
+        if path.name == "meta.json":
+            real_write(path, data[: len(data) // 2])
+            raise Crash  # killed halfway through the second file
+        real_write(path, data)
+
+    monkeypatch.setattr(checkpoint, "_write_file", dying_write)
+    with pytest.raises(Crash):
+        checkpoint.save(out, full.state, config)
+    monkeypatch.setattr(checkpoint, "_write_file", real_write)
+    assert checkpoint.latest_dir(out).name == "step_000020"
+    assert checkpoint.available(out) == [20]
+    state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
+    assert int(state.iteration) == 20
+
+
+def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupted, tmp_path):
+    full_dir, _ = uninterrupted
+    latest = checkpoint.latest_dir(full_dir)
+
+    def copy():
+        import shutil
+
+        target = tmp_path / f"c{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(latest, target)
+        return target
+
+    flipped = copy()
+    data = bytearray((flipped / "arrays.npz").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (flipped / "arrays.npz").write_bytes(bytes(data))
+    with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
+        checkpoint.load(flipped)
+
+    other_env = copy()
+    meta = json.loads((other_env / "meta.json").read_text())
+    with pytest.raises(checkpoint.CheckpointError, match="is for algo 'norml', not 'maml'"):
+        checkpoint.load(other_env, resolve_config("point-shaped", "maml"))
+    meta["config"]["policy_hidden"] = [7]  # a different architecture: the arrays no longer fit
+    (other_env / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="expected float32"):
+        checkpoint.load(other_env)
+
+    future = copy()
+    meta = json.loads((future / "meta.json").read_text())
+    meta["format_version"] = 99
+    (future / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="format 99"):
+        checkpoint.load(future)
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(tmp_path / "pwned"), "w"))
+
+    evil = copy()
+    blob = pickle.dumps(Payload())
+    (evil / "arrays.npz").write_bytes(blob)
+    meta = json.loads((evil / "meta.json").read_text())
+    meta["arrays_sha256"] = __import__("hashlib").sha256(blob).hexdigest()  # even with a matching hash
+    (evil / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(checkpoint.CheckpointError, match="not a plain array archive"):
+        checkpoint.load(evil)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_cli_resume_and_eval(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "--env", "point-shaped", "--algo", "maml", "--iterations", "12", "--num-tasks", "2",
+            "--rollouts-per-task", "3", "--checkpoint-every", "5", "--eval-every", "0", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    full = rows(out)
+    # pretend the process died after iteration 10: drop the last checkpoint and two metric rows
+    import shutil
+
+    shutil.rmtree(out / "checkpoints" / "step_000012")
+    (out / "checkpoints" / "latest").write_text("step_000010")
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    (out / "metrics.jsonl").write_text("\n".join(lines[:11]) + "\n")
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    assert rows(out) == full
+    capsys.readouterr()
+    assert main(["eval", str(out), "--rollouts", "1,3", "--tasks", "4", "--json", str(tmp_path / "e.json")]) == 0
+    printed = capsys.readouterr().out
+    report = json.loads((tmp_path / "e.json").read_text())
+    assert [r["adapt_rollouts"] for r in report["results"]] == [1, 3] and report["heldout_tasks"] == 4
+    assert "post-adaptation" in printed
+    assert main(["eval", str(tmp_path / "nothing")]) == 2
+    assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_confidence_interval_against_a_known_distribution():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, 10)
+    mean, hw = mean_and_half_width(x)
+    assert mean == pytest.approx(x.mean())
+    assert hw == pytest.approx(2.2621571628 * x.std(ddof=1) / np.sqrt(10), rel=1e-8)  # t_{0.975, 9}
+    covered = 0
+    for _ in range(4000):
+        sample = rng.normal(3.0, 2.0, 8)
+        m, h = mean_and_half_width(sample)
+        covered += abs(m - 3.0) <= h
+    assert 0.935 <= covered / 4000 <= 0.965
+    assert np.isnan(mean_and_half_width([1.0])[1])
