@@ -63,6 +63,28 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 }
 
 
+# `--network` overlays on any preset: the paper's networks (section 5: 2 x 50 tanh policy with
+# one log-std per action dim, 2 x 50 ReLU A_psi) or the reference code's.
+_REFERENCE_POINT_NETWORKS = dict(
+    policy_hidden=(50, 50), policy_activation="tanh", advantage_hidden=(50, 50), advantage_activation="tanh",
+    shared_log_std=True,
+)
+NETWORKS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {
+        env: dict(policy_hidden=(50, 50), policy_activation="tanh", advantage_hidden=(50, 50),
+                  advantage_activation="relu", shared_log_std=False)
+        for env in ENV_DEFAULTS
+    },
+    "reference": {
+        "point-shaped": _REFERENCE_POINT_NETWORKS,
+        "point-sparse": _REFERENCE_POINT_NETWORKS,
+        "cartpole-sensor": _REFERENCE_POINT_NETWORKS,
+        "halfcheetah-motor": dict(policy_hidden=(100,), policy_activation="identity", advantage_hidden=(50,),
+                                  advantage_activation="relu", shared_log_std=True),
+    },
+}
+
+
 def preset_names() -> list[str]:
     return [f"{env}/{algo}" for env, algo in PRESETS]
 
@@ -72,8 +94,15 @@ def resolve_config(
     algo: str,
     file_fields: dict[str, Any] | None = None,
     overrides: dict[str, Any] | None = None,
+    network: str | None = None,
 ) -> TrainConfig:
-    """The fully resolved, validated config for training `algo` on `env`."""
+    """The fully resolved, validated config for training `algo` on `env`.
+
+    `network` ("paper" or "reference") overlays the paper's or the reference code's network
+    sizes on the preset, before the config file and the overrides.
+    """
+    if network is not None and network not in NETWORKS:
+        raise ConfigError(f"unknown network {network!r}; choose one of: {', '.join(NETWORKS)}")
     config = TrainConfig(env=env, algo=algo)
     # unknown env or algorithm names fail first, with their own message (with the preset
     # applied: a bare dr config would break dr's own alpha = 0 rule)
@@ -84,6 +113,7 @@ def resolve_config(
         for key in ("env", "algo"):
             if key in source and source[key] != getattr(config, key):
                 raise ConfigError(f"{key} {source[key]!r} conflicts with the run's {key} {getattr(config, key)!r}")
-    for source in (ENV_DEFAULTS[env], PRESETS[(env, algo)], file_fields or {}, overrides or {}):
+    overlay = NETWORKS[network][env] if network else {}
+    for source in (ENV_DEFAULTS[env], PRESETS[(env, algo)], overlay, file_fields or {}, overrides or {}):
         config = apply_overrides(config, source)
     return validate(config)

@@ -170,7 +170,6 @@ def test_tasks(env):
     held = np.asarray(env.heldout_tasks(8).bias)
     np.testing.assert_array_equal(held, np.asarray(env.heldout_tasks(8).bias))
     assert not np.array_equal(held, bias[:8])
-    np.testing.assert_allclose(np.asarray(env.task_values(CartpoleTask(jnp.asarray([5 * DEG])))), [5.0], rtol=1e-6)
 
 
 def test_normalized_observation():

@@ -54,10 +54,6 @@ class Env(abc.ABC):
     def normalize_observation(self, observation: Array) -> Array:
         """Map a physical observation onto the scale the networks see (about [-1, 1])."""
 
-    def task_values(self, task: Task) -> Array:
-        """A human-readable scalar per task (for logs); defaults to the first leaf."""
-        return jax.tree_util.tree_leaves(task)[0]
-
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 

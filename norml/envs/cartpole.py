@@ -82,9 +82,6 @@ class CartpoleSensorEnv(Env):
     def heldout_tasks(self, num_tasks):
         return self.sample_tasks(jax.random.key(HELDOUT_SEED), num_tasks)
 
-    def task_values(self, task):
-        return jnp.rad2deg(task.bias)  # logs read in degrees
-
     def observe(self, physics: jax.Array, task: CartpoleTask) -> jax.Array:
         """The sensor reading: the physical state with the biased angle."""
         return physics.at[2].add(task.bias)

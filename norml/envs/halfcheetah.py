@@ -338,9 +338,6 @@ class HalfCheetahMotorEnv(Env):
         """Normal, swapped, normal, ...: both tasks (there are only two) for num_tasks >= 2."""
         return CheetahTask((jnp.arange(num_tasks) % 2).astype(jnp.float32))
 
-    def task_values(self, task):
-        return task.swap
-
     def reset(self, key, task):
         del task  # both tasks share the start distribution
         pos_key, vel_key = jax.random.split(key)

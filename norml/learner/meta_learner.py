@@ -168,7 +168,7 @@ class MetaLearner:
         return adapted
 
     def learned_advantages(self, params: Params, transitions: Transitions) -> jax.Array:
-        """A_psi(s, a, s') for every transition: [..., H]."""
+        """A_psi(s, a, s') for every transition [..., H], as the inner step sees it (for analysis)."""
         x = self.env.normalize_observation(transitions.observations)
         x_next = self.env.normalize_observation(transitions.next_observations)
         return jnp.where(transitions.valid, self.advantage_net(params["advantage"], x, transitions.actions, x_next), 0.0)
@@ -326,6 +326,8 @@ class MetaLearner:
             **stats,
             **self.parameter_summaries(params),
         }
+        # the host stops training at the first iteration where this is false (training.train)
+        metrics["parameters_finite"] = jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in jax.tree_util.tree_leaves(new_params)]))
         return TrainState(new_params, opt_state, key, state.iteration + 1), metrics
 
     def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:

@@ -8,6 +8,7 @@ reuses the same compiled program.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import sys
@@ -29,6 +30,29 @@ from norml.training import checkpoint
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+
+
+class NonFiniteError(RuntimeError):
+    """Training produced a NaN or Inf; nothing of that iteration was saved."""
+
+
+# checked in this order: the first non-finite quantity of an iteration is the one reported
+_FINITE_CHECKS = (
+    ("pre_return", "the meta-policy's returns (pre_return)"),
+    ("post_return", "the adapted policies' returns (post_return)"),
+    ("outer_loss", "the outer loss"),
+    ("grad_norm", "the meta-gradient"),
+)
+
+
+def _first_nonfinite(rows: list[dict]) -> tuple[int, str] | None:
+    for index, row in enumerate(rows):
+        for key, what in _FINITE_CHECKS:
+            if not math.isfinite(row[key]):
+                return index, what
+        if not row["parameters_finite"]:
+            return index, "the meta-parameters after the update"
+    return None
 
 
 class RunDirError(ValueError):
@@ -201,7 +225,12 @@ def train(
             if chunk_index == 0:
                 result.compile_seconds = seconds  # the first call compiles (and runs one chunk)
             now = wall_offset + time.perf_counter() - start
+            bad = _first_nonfinite(rows)
+            if bad is not None:
+                bad_iteration = rows[bad[0]]["iteration"]
+                rows = rows[: bad[0]]  # the good iterations before it are kept in metrics.jsonl
             for row in rows:
+                del row["parameters_finite"]
                 env_steps += int(row["env_steps"])
                 row["env_steps"] = env_steps
                 row["wall_time"] = round(now, 4)
@@ -210,6 +239,16 @@ def train(
                 result.metrics.append(ordered)
                 if metrics_file is not None:
                     metrics_file.write(json.dumps(ordered) + "\n")
+            if bad is not None:
+                if metrics_file is not None:
+                    metrics_file.flush()
+                good = checkpoint.available(out) if out is not None else []
+                where = f"; the last good checkpoint is step {good[-1]}" if good else ""
+                hint = f" (resume with: norml train --resume {out} --outer-lr SMALLER)" if good else ""
+                raise NonFiniteError(
+                    f"non-finite value in {bad[1]} at iteration {bad_iteration}: "
+                    f"training stopped{where}{hint}"
+                )
             if metrics_file is not None:
                 metrics_file.flush()
                 done = int(state.iteration)
