@@ -12,6 +12,7 @@ from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, field_help, load_config_file
 
 EXIT_USAGE = 2
+EXIT_NONFINITE = 3  # training diverged: not a usage error, but a clean stop
 
 
 class CliError(Exception):
@@ -58,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--env", help="environment: " + ", ".join(_env_names()))
     train.add_argument("--algo", help="algorithm: " + ", ".join(ALGORITHMS))
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    train.add_argument("--network", choices=("paper", "reference"),
+                       help="network sizes over the preset: the paper's (2x50 tanh policy, 2x50 ReLU A_psi) or the reference code's")
     train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
     train.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
     train.add_argument("--force", action="store_true", help="reuse an output directory that holds a run")
@@ -75,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
     sub.add_parser("presets", help="list the presets and their values")
 
-    ev = sub.add_parser("eval", help="held-out returns before and after adaptation, with 95 % CIs",
+    ev = sub.add_parser("eval", help="held-out returns before and after adaptation, with 95 %% CIs",
                         description="Evaluate a run's checkpoint on its env's fixed held-out tasks.")
     ev.add_argument("run_dir", metavar="DIR")
     ev.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
@@ -86,12 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--deterministic", action="store_true", help="score policies by their mean actions")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--json", metavar="OUT", help="write the results to this JSON file")
+
+    from norml.cli_deploy import add_parsers as add_deploy_parsers  # adapt, rollout
+
+    add_deploy_parsers(sub)
     return parser
 
 
 def _train(args) -> int:
     from norml.presets import resolve_config
-    from norml.training.train import RunDirError, prepare_run_dir, train
+    from norml.training.train import NonFiniteError, RunDirError, prepare_run_dir, train
 
     from norml.training import checkpoint
 
@@ -105,6 +112,8 @@ def _train(args) -> int:
         out = args.resume
         if args.out and Path(args.out) != Path(out):
             raise CliError("--resume continues a run in its own directory; drop --out")
+        if args.network:
+            raise CliError("--network is fixed by the run being resumed; drop it")
         try:
             meta = checkpoint.read_meta(checkpoint.latest_dir(out))
             stored = checkpoint.config_of(meta)
@@ -119,7 +128,7 @@ def _train(args) -> int:
     else:
         if not args.env or not args.algo:
             raise CliError("train needs --env and --algo (or --resume DIR)")
-        config = resolve_config(args.env, args.algo, file_fields, overrides)
+        config = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
         out = args.out or str(
             Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
         )
@@ -145,6 +154,9 @@ def _train(args) -> int:
         result = train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
     except (RunDirError, checkpoint.CheckpointError) as exc:
         raise CliError(str(exc)) from None
+    except NonFiniteError as exc:
+        print(f"norml: error: {exc}", file=sys.stderr)
+        return EXIT_NONFINITE
     finally:
         if bar is not None:
             bar.close()
@@ -212,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
             return _presets()
         if args.command == "eval":
             return _eval(args)
+        if args.command in ("adapt", "rollout"):
+            from norml import cli_deploy
+
+            return cli_deploy.run_adapt(args) if args.command == "adapt" else cli_deploy.run_rollout(args)
         parser.print_help()
         return EXIT_USAGE
     except (CliError, ConfigError) as exc:

@@ -62,7 +62,7 @@ def test_config_file_then_command_line_overrides(tmp_path, capsys):
         (["train", "--env", "point-shaped", "--algo", "dr", "--inner-lr-init", "0.1"], "takes no inner step"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--ppo-minibatches", "3"], "must divide num_tasks"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--no-such-field", "1"], "unrecognized arguments"),
-        (["train", "--env", "point-shaped"], "required"),
+        (["train", "--env", "point-shaped"], "train needs --env and --algo"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(args, message, capsys, tmp_path):
@@ -86,15 +86,37 @@ def test_bad_config_files_are_refused(tmp_path, capsys):
     assert code == 2 and "cannot read config file" in err
 
 
+def test_network_variants_overlay_the_preset(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--network", "reference", "--iterations", "1",
+                            "--num-tasks", "2", "--rollouts-per-task", "2", "--out", str(out), "--quiet"], capsys)
+    assert code == 0, err
+    config = json.loads((out / "config.json").read_text())["config"]
+    assert config["shared_log_std"] is True and config["advantage_activation"] == "tanh"
+    assert config["inner_lr_init"] == 10.0  # the preset's hyperparameters stay
+    code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--network", "big"], capsys)
+    assert code == 2 and "invalid choice: 'big'" in err
+
+
+def test_an_unusable_output_directory_is_refused(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    for out in (blocker, blocker / "sub"):
+        code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--out", str(out)], capsys)
+        assert code == 2 and ("is not a directory" in err or "cannot write to output directory" in err), err
+    assert blocker.read_text() == "keep me"
+
+
 def test_existing_run_is_not_overwritten_without_force(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["train", "--env", "point-shaped", "--algo", "norml", "--iterations", "1", "--num-tasks", "2",
             "--rollouts-per-task", "2", "--out", str(out), "--quiet"]
     assert run_cli(args, capsys)[0] == 0
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    snapshot = lambda: {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    before = snapshot()
     code, _, err = run_cli(args + ["--seed", "5"], capsys)
     assert code == 2 and "already holds a run" in err
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert snapshot() == before
     assert run_cli(args + ["--seed", "5", "--force"], capsys)[0] == 0
     assert json.loads((out / "config.json").read_text())["config"]["seed"] == 5
 
@@ -106,6 +128,9 @@ def test_help_lists_envs_algorithms_and_fields(capsys):
     top = capsys.readouterr().out
     for name in ("point-shaped", "point-sparse", "dr", "maml", "maml-offset", "maml-laf", "norml", "NoRML w/o LAF"):
         assert name in top
+    with pytest.raises(SystemExit):
+        main(["eval", "--help"])
+    assert "--rollouts" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     text = capsys.readouterr().out

@@ -1,0 +1,199 @@
+"""`norml adapt` and `norml rollout`: the deployment commands (see norml/deploy.py)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+TRANSITION_KEYS = ("observations", "actions", "next_observations")
+OPTIONAL_KEYS = ("rewards", "valid")
+
+# --env name -> (Gymnasium id, task kwarg, fixed kwargs, what --task means)
+GYM_ENVS = {
+    "point-shaped": ("norml/MovePoint-v0", "rotation", {"sparse": False}, "action rotation in radians"),
+    "point-sparse": ("norml/MovePoint-v0", "rotation", {"sparse": True}, "action rotation in radians"),
+    "cartpole-sensor": ("norml/CartpoleSensorBias-v0", "bias", {}, "pole-angle sensor bias in radians"),
+    "halfcheetah-motor": ("norml/HalfCheetahMotor-v0", "swap", {}, "1 = thigh motors swapped, 0 = not"),
+}
+
+
+def add_parsers(sub) -> None:
+    adapt = sub.add_parser(
+        "adapt",
+        help="adapt a trained policy from recorded transitions (no rewards for norml)",
+        description=(
+            "Adapt the meta-policy of run DIR from transitions recorded anywhere and save the adapted "
+            "policy. FILE.npz holds observations [N, obs] (physical units), actions [N, act], "
+            "next_observations [N, obs] (or [K, H, ...] episode-shaped), and optionally valid [N] or "
+            "[K, H] and rewards (required by maml and maml-offset, refused by norml and maml-laf: they "
+            "adapt without rewards). A flat [N, ...] batch counts as one episode."
+        ),
+    )
+    adapt.add_argument("run_dir", metavar="DIR", help="run directory (with checkpoints)")
+    adapt.add_argument("--transitions", required=True, metavar="FILE.npz", help="recorded transitions")
+    adapt.add_argument("--out", required=True, metavar="ADAPTED_DIR", help="new directory for the adapted policy")
+    adapt.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
+    adapt.add_argument("--force", action="store_true", help="replace an existing adapted-policy directory")
+
+    rollout = sub.add_parser(
+        "rollout",
+        help="run a policy in a Gymnasium env and print its returns",
+        description=(
+            "Run the meta-policy of a run directory, or an adapted policy written by 'norml adapt', "
+            "in one of the Gymnasium envs under one task and print each episode's return."
+        ),
+    )
+    rollout.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
+    rollout.add_argument(
+        "--env",
+        help="env (default: the policy's): "
+        + "; ".join(f"{name} (--task: {meaning})" for name, (_, _, _, meaning) in GYM_ENVS.items()),
+    )
+    rollout.add_argument("--task", required=True, metavar="VALUE", help="the task, in the env's units")
+    rollout.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes (default 5)")
+    rollout.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
+    rollout.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint of a run directory (default: the latest)")
+    mode = rollout.add_mutually_exclusive_group()
+    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
+                      help="act with the mean action (the default)")
+    mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions")
+
+
+def _errors():
+    from norml.cli import CliError
+    from norml.deploy import DeployError
+    from norml.training.checkpoint import CheckpointError
+
+    return CliError, (DeployError, CheckpointError)
+
+
+def read_transitions(path: str | Path) -> dict:
+    """The arrays of a transitions file, refusing anything that is not plain arrays."""
+    import zipfile
+
+    import numpy as np
+
+    from norml.deploy import DeployError
+
+    path = Path(path)
+    if not path.is_file():
+        raise DeployError(f"transitions file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if not hasattr(data, "files"):
+                raise DeployError(f"transitions file {str(path)!r} is a single .npy array, not an .npz archive of named arrays")
+            names = list(data.files)
+            missing = [k for k in TRANSITION_KEYS if k not in names]
+            if missing:
+                raise DeployError(
+                    f"transitions file {str(path)!r} lacks {', '.join(missing)} "
+                    f"(needs {', '.join(TRANSITION_KEYS)}; optional {', '.join(OPTIONAL_KEYS)})"
+                )
+            extra = [k for k in names if k not in TRANSITION_KEYS + OPTIONAL_KEYS]
+            if extra:
+                raise DeployError(
+                    f"transitions file {str(path)!r} has unknown arrays {', '.join(extra)} "
+                    f"(allowed: {', '.join(TRANSITION_KEYS + OPTIONAL_KEYS)})"
+                )
+            return {k: data[k] for k in names}
+    except DeployError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DeployError(f"transitions file {str(path)!r} is not a readable .npz of plain arrays ({exc})") from None
+
+
+def run_adapt(args) -> int:
+    CliError, errors = _errors()
+    from norml.deploy import Agent, AdaptedPolicy, is_policy_dir, load
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise CliError(f"--out {str(out)!r} already exists; choose another directory or pass --force")
+    if out.exists() and not is_policy_dir(out):
+        raise CliError(f"--out {str(out)!r} exists and is not an adapted-policy directory; it is left as it is")
+    try:
+        arrays = read_transitions(args.transitions)
+        agent = load(args.run_dir, args.checkpoint)
+        if isinstance(agent, AdaptedPolicy):
+            raise CliError(f"{args.run_dir!r} is an adapted policy; adapt from the run directory it came from")
+        assert isinstance(agent, Agent)
+        policy = agent.adapt(**arrays)
+        policy.save(out, force=args.force)
+    except errors as exc:
+        raise CliError(str(exc)) from None
+    used = policy.source.get("transitions", 0)
+    what = "returned its meta-policy (dr does not adapt)" if not policy.adapted else f"adapted from {used} transitions"
+    print(f"{agent.config.algo} on {agent.config.env}, iteration {agent.iteration}: {what}\n  wrote {out}")
+    return 0
+
+
+def _task_value(env_name: str, text: str):
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise ValueError(f"--task must be a finite number, got {text!r}")
+    if env_name == "halfcheetah-motor":
+        if value not in (0.0, 1.0):
+            raise ValueError(f"--task for halfcheetah-motor is 0 (motors as built) or 1 (thighs swapped), got {text!r}")
+        return bool(value)
+    return value
+
+
+def run_rollout(args) -> int:
+    CliError, errors = _errors()
+    import gymnasium
+    import numpy as np
+
+    from norml.deploy import Agent, load
+    from norml.evaluation import mean_and_half_width
+
+    if args.episodes < 1:
+        raise CliError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.env is not None and args.env not in GYM_ENVS:
+        raise CliError(f"unknown --env {args.env!r}; choose one of: {', '.join(GYM_ENVS)}")
+    try:
+        loaded = load(args.policy, args.checkpoint)
+    except errors as exc:
+        raise CliError(str(exc)) from None
+    policy = loaded.policy if isinstance(loaded, Agent) else loaded
+    env_name = args.env or policy.config.env
+    try:
+        task = _task_value(env_name, args.task)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    gym_id, task_kwarg, fixed, _ = GYM_ENVS[env_name]
+    env = gymnasium.make(gym_id, **{task_kwarg: task}, **fixed)
+    obs_size, act_size = env.observation_space.shape[0], env.action_space.shape[0]
+    if (obs_size, act_size) != (policy.observation_size, policy.action_size):
+        env.close()
+        raise CliError(
+            f"the policy was trained on {policy.config.env} ({policy.observation_size} observations, "
+            f"{policy.action_size} actions); {env_name} has {obs_size} and {act_size}"
+        )
+    kind = "adapted policy" if policy.adapted else "meta-policy"
+    mode = "deterministic" if args.deterministic else "stochastic"
+    print(f"{kind} ({policy.config.algo}, trained on {policy.config.env}) in {gym_id} with {task_kwarg}={task}, {mode}")
+    rng = np.random.default_rng(args.seed)
+    returns = []
+    try:
+        for episode in range(args.episodes):
+            observation, _ = env.reset(seed=args.seed if episode == 0 else None)
+            total, steps, done = 0.0, 0, False
+            while not done:
+                action = policy.act(observation, deterministic=args.deterministic, rng=rng)
+                observation, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                steps += 1
+                done = terminated or truncated
+            returns.append(total)
+            print(f"episode {episode + 1}: return {total:.4f} ({steps} steps)")
+    finally:
+        env.close()
+    mean, half_width = mean_and_half_width(returns)
+    ci = f" +- {half_width:.4f} (95 % CI)" if math.isfinite(half_width) else ""
+    print(f"mean return over {len(returns)} episode(s): {mean:.4f}{ci}")
+    return 0
+

@@ -1,0 +1,383 @@
+"""Deployment: load a trained meta-policy, adapt it from recorded transitions, act.
+
+    agent = norml.load("runs/cartpole-norml")                  # the latest checkpoint
+    policy = agent.adapt(observations, actions, next_observations)  # (s, a, s') only, no rewards
+    action = policy.act(observation)                           # numpy, for any Gymnasium loop
+    policy.save("adapted/bias-0.1")                            # arrays + JSON, no pickle
+    policy = norml.load("adapted/bias-0.1")                    # an adapted-policy directory
+
+Transitions may come from anywhere (a robot's log, any simulator). Observations are in the env's
+physical units (as the Gymnasium envs return them); the learner scales them itself. Arrays are
+either one flat batch, shaped [N, obs] / [N, act] / [N, obs], or episode-shaped [K, H, ...] with
+an optional `valid` mask [K, H] (False after an episode ended). A flat batch is one "episode"
+of N steps (K = 1, H = N): NoRML's reward-free step does not depend on the episode structure,
+but MAML's reward advantages do (returns-to-go run to the end of each episode, and the baseline
+sees t / H), so for `maml`/`maml-offset` pass the episodes as [K, H, ...].
+
+Which algorithms take rewards: `norml` and `maml-laf` adapt from (s, a, s') only and refuse
+`rewards=` (they would have no effect); `maml` and `maml-offset` require `rewards=`; `dr` does not
+adapt: `adapt` returns its meta-policy.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import norml
+from norml.config import TrainConfig, apply_overrides, validate
+from norml.learner import MetaLearner, TrainState
+from norml.networks import GaussianPolicy
+from norml.rollouts import Batch, Transitions
+from norml.training import checkpoint as ckpt
+
+POLICY_FORMAT = "norml-adapted-policy"
+POLICY_FORMAT_VERSION = 1
+POLICY_ARRAYS = "policy.npz"
+POLICY_META = "policy.json"
+
+
+class DeployError(ValueError):
+    """Bad input to the deployment API (arrays, directories); the message names the problem."""
+
+
+# ---------------------------------------------------------------------------------- policies
+@functools.lru_cache(maxsize=None)
+def _compiled_act(policy: GaussianPolicy, env):
+    """jit(observation -> action), compiled once per network and env, shared by all policies."""
+
+    def act(params, observation, noise):
+        return policy.act_with_noise(params, env.normalize_observation(observation), noise)[0]
+
+    return jax.jit(act)
+
+
+def _leaf_name(path) -> str:
+    return jax.tree_util.keystr(path)
+
+
+def _policy_template(config: TrainConfig):
+    learner = MetaLearner.from_config(config)
+    return learner, jax.eval_shape(learner.policy.init, jax.random.key(0))
+
+
+class AdaptedPolicy:
+    """A Gaussian policy (meta-policy or adapted), acting on physical observations.
+
+    `act` returns the mean action (`deterministic=True`) or a sample mean + std * noise, as a
+    numpy float32 array. The raw action is not clipped: the envs clip to [-1, 1] themselves
+    (as during training); clip it yourself for an actuator that does not.
+    """
+
+    def __init__(self, config: TrainConfig, params, *, adapted: bool, source: dict | None = None, seed: int | None = None):
+        self.config = config
+        self.learner = MetaLearner.from_config(config)
+        # acting is one small network per observation: on the CPU it is fastest, on any machine
+        self.params = jax.device_put(params, jax.devices("cpu")[0])
+        self.adapted = adapted
+        self.source = dict(source or {})
+        self._act = _compiled_act(self.learner.policy, self.learner.env)
+        self._rng = np.random.default_rng(seed)
+
+    @property
+    def observation_size(self) -> int:
+        return self.learner.env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.learner.env.action_size
+
+    @property
+    def std(self) -> np.ndarray:
+        """The exploration standard deviation per action dimension."""
+        return np.exp(np.asarray(self.learner.policy.log_std(self.params)))
+
+    def act(self, observation, deterministic: bool = True, rng: np.random.Generator | int | None = None) -> np.ndarray:
+        """Action for one observation [obs] (or a batch [B, obs]) in physical units.
+
+        `rng` (stochastic only): a numpy Generator, an int seeding a new one for this call, or
+        None for the policy's own generator (from `seed` at construction; unseeded by default).
+        """
+        x = _numeric(observation, "observation")
+        if x.shape[-1:] != (self.observation_size,) or x.ndim not in (1, 2):
+            raise DeployError(f"observation must have shape ({self.observation_size},) or (B, {self.observation_size}), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise DeployError("observation has non-finite values")
+        x = x.astype(_FLOAT)
+        shape = (*x.shape[:-1], self.action_size)
+        if deterministic:
+            noise = np.zeros(shape, _FLOAT)
+        else:
+            gen = rng if isinstance(rng, np.random.Generator) else (self._rng if rng is None else np.random.default_rng(rng))
+            noise = gen.standard_normal(shape).astype(_FLOAT)
+        return np.asarray(self._act(self.params, x, noise))
+
+    __call__ = act
+
+    # ------------------------------------------------------------------ save / load
+    def save(self, directory: str | Path, force: bool = False) -> Path:
+        """Write the parameters (policy.npz) and config (policy.json) to a new directory.
+
+        An existing directory is refused unless `force`; the directory is written under a
+        temporary name and renamed, so a crash never leaves a half-written policy.
+        """
+        out = Path(directory)
+        if out.exists() and not force:
+            raise DeployError(f"{str(out)!r} already exists; choose another directory (or force)")
+        if out.exists() and not (out.is_dir() and (out / POLICY_META).is_file()):
+            raise DeployError(f"{str(out)!r} exists and is not an adapted-policy directory; it is left as it is")
+        leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(self.params))[0]
+        arrays = {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        payload = buffer.getvalue()
+        meta = {
+            "format": POLICY_FORMAT,
+            "format_version": POLICY_FORMAT_VERSION,
+            "norml_version": norml.__version__,
+            "adapted": self.adapted,
+            "source": self.source,
+            "config": self.config.to_dict(),
+            "arrays_sha256": hashlib.sha256(payload).hexdigest(),
+            "leaves": {name: [list(a.shape), str(a.dtype)] for name, a in arrays.items()},
+        }
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+        try:
+            ckpt._write_file(tmp / POLICY_ARRAYS, payload)
+            ckpt._write_file(tmp / POLICY_META, (json.dumps(meta, indent=1) + "\n").encode())
+            if out.exists():  # force: swap the old policy out only once the new one is complete
+                old = out.parent / f".old-{out.name}-{os.getpid()}"
+                os.replace(out, old)
+                os.replace(tmp, out)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, out)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        return out
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "AdaptedPolicy":
+        """Read a directory written by `save`, refusing a tampered or incompatible one."""
+        directory = Path(directory)
+        where = f"adapted policy {str(directory)!r}"
+        try:
+            meta = json.loads((directory / POLICY_META).read_text())
+        except OSError as exc:
+            raise DeployError(f"{where}: cannot read {POLICY_META} ({exc.strerror})") from None
+        except json.JSONDecodeError as exc:
+            raise DeployError(f"{where}: {POLICY_META} is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
+            raise DeployError(f"{where}: {POLICY_META} is not an adapted-policy file")
+        if meta.get("format_version") != POLICY_FORMAT_VERSION:
+            raise DeployError(f"{where} has format {meta.get('format_version')!r}; this norml reads format {POLICY_FORMAT_VERSION}")
+        try:
+            config = validate(apply_overrides(TrainConfig(), meta["config"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DeployError(f"{where}: its config is not valid ({exc})") from None
+        try:
+            payload = (directory / POLICY_ARRAYS).read_bytes()
+        except OSError as exc:
+            raise DeployError(f"{where}: cannot read {POLICY_ARRAYS} ({exc.strerror})") from None
+        if hashlib.sha256(payload).hexdigest() != meta.get("arrays_sha256"):
+            raise DeployError(f"{where} is corrupted or was modified: {POLICY_ARRAYS} does not match its hash")
+        try:
+            with np.load(io.BytesIO(payload), allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+        except Exception as exc:  # a damaged zip, or an object array that would need pickle
+            raise DeployError(f"{where}: {POLICY_ARRAYS} is not a plain array archive ({exc})") from None
+        _, template = _policy_template(config)
+        paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+        leaves = []
+        for path, spec in paths:
+            name = _leaf_name(path)
+            if name not in arrays:
+                raise DeployError(f"{where} lacks {name}: it does not match its config")
+            array = arrays.pop(name)
+            if array.shape != spec.shape or array.dtype != spec.dtype:
+                raise DeployError(f"{where}: {name} is {array.dtype}{list(array.shape)}, expected {spec.dtype}{list(spec.shape)}")
+            leaves.append(array)
+        if arrays:
+            raise DeployError(f"{where} has unexpected arrays: {', '.join(sorted(arrays))}")
+        params = jax.tree_util.tree_unflatten(treedef, leaves)
+        source = meta.get("source") if isinstance(meta.get("source"), dict) else {}
+        return cls(config, params, adapted=bool(meta.get("adapted")), source={**source, "loaded_from": str(directory)})
+
+    def __repr__(self) -> str:
+        kind = "adapted" if self.adapted else "meta"
+        return f"AdaptedPolicy({kind}, env={self.config.env!r}, algo={self.config.algo!r})"
+
+
+# ---------------------------------------------------------------------------------- inputs
+_FLOAT = np.dtype(jnp.result_type(float))
+
+
+def _numeric(value, name: str) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise DeployError(f"{name} is not an array ({exc})") from None
+    if array.dtype.kind not in "iuf":
+        raise DeployError(f"{name} must hold numbers (integer or float), got dtype {array.dtype}")
+    return array
+
+
+def _float_array(value, name: str, lead: tuple[int, ...] | None, size: int | None) -> np.ndarray:
+    array = _numeric(value, name)
+    want = "(N, {0}) or (K, H, {0})".format(size) if size is not None else "(N,) or (K, H)"
+    ndim_ok = array.ndim in ((2, 3) if size is not None else (1, 2))
+    if not ndim_ok or (size is not None and array.shape[-1] != size):
+        raise DeployError(f"{name} must have shape {want}, got {array.shape}")
+    batch = array.shape[:-1] if size is not None else array.shape
+    if lead is not None and batch != lead:
+        raise DeployError(f"{name} has leading shape {batch}, but observations have {lead}")
+    if 0 in batch:
+        raise DeployError(f"{name} is empty (shape {array.shape})")
+    if not np.all(np.isfinite(array)):
+        bad = int(np.sum(~np.isfinite(array)))
+        raise DeployError(f"{name} has {bad} non-finite value(s) (NaN or inf)")
+    return array.astype(_FLOAT)
+
+
+def _valid_mask(value, lead: tuple[int, ...]) -> np.ndarray:
+    if value is None:
+        return np.ones(lead, bool)
+    array = np.asarray(value)
+    if array.dtype.kind not in "biuf":
+        raise DeployError(f"valid must be booleans (or 0/1), got dtype {array.dtype}")
+    if array.shape != lead:
+        raise DeployError(f"valid must have shape {lead} (the observations' leading shape), got {array.shape}")
+    if array.dtype.kind != "b":
+        if not np.all((array == 0) | (array == 1)):
+            raise DeployError("valid must be booleans (or 0/1)")
+        array = array.astype(bool)
+    if not array.any():
+        raise DeployError("valid marks no transition as valid: nothing to adapt from")
+    return array
+
+
+def transitions_from_arrays(
+    env, observations, actions, next_observations, valid=None, rewards=None
+) -> tuple[Transitions, np.ndarray | None]:
+    """Checked, [K, H, ...]-shaped float32 Transitions (and rewards [K, H]) for `env`."""
+    obs = _float_array(observations, "observations", None, env.observation_size)
+    lead = obs.shape[:-1]
+    act = _float_array(actions, "actions", lead, env.action_size)
+    nxt = _float_array(next_observations, "next_observations", lead, env.observation_size)
+    mask = _valid_mask(valid, lead)
+    rew = _float_array(rewards, "rewards", lead, None) if rewards is not None else None
+    if len(lead) == 1:  # one flat batch: one episode of N steps
+        obs, act, nxt, mask = obs[None], act[None], nxt[None], mask[None]
+        rew = rew[None] if rew is not None else None
+    if rew is not None:
+        rew = np.where(mask, rew, 0.0).astype(_FLOAT)
+    return Transitions(obs, act, nxt, mask), rew
+
+
+# ---------------------------------------------------------------------------------- the agent
+def _adapt_like_training(learner: MetaLearner, params, tiled: Batch):
+    """theta_i of one task by the very program training runs: `adapt_tasks` vmapped over the
+    config's M task slots, which the caller fills with copies of the batch (on the host: XLA
+    would simplify a broadcast inside the program); slot 0 is returned. XLA's reductions depend
+    on the batch shape, so this is what makes the result bitwise equal to training's."""
+    return jax.tree_util.tree_map(lambda a: a[0], learner.adapt_tasks(params, tiled))
+
+
+class Agent:
+    """A trained meta-learner: its meta-parameters and the adaptation rule of its algorithm."""
+
+    def __init__(self, state: TrainState, config: TrainConfig, run_dir: str | Path | None = None):
+        self.config = config
+        self.state = state
+        self.learner = MetaLearner.from_config(config)
+        self.params = state.params
+        self.iteration = int(state.iteration)
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self._adapt = jax.jit(functools.partial(_adapt_like_training, self.learner))
+
+    @property
+    def algorithm(self) -> str:
+        return self.config.algo
+
+    @property
+    def needs_rewards(self) -> bool:
+        """True for maml/maml-offset: adaptation needs rewards; norml/maml-laf never take them."""
+        return self.learner.algorithm.needs_rewards_to_adapt
+
+    def _source(self, **extra) -> dict[str, Any]:
+        return {"run_dir": str(self.run_dir) if self.run_dir else None, "iteration": self.iteration, **extra}
+
+    @functools.cached_property
+    def policy(self) -> AdaptedPolicy:
+        """The meta-policy theta, unadapted (what explores, and what `dr` deploys); one object,
+        so that its default random generator carries on from call to call."""
+        return AdaptedPolicy(self.config, self.params["policy"], adapted=False, source=self._source())
+
+    def adapt(self, observations, actions, next_observations, rewards=None, valid=None) -> AdaptedPolicy:
+        """One inner step of the algorithm from recorded transitions (see the module docstring)."""
+        algo = self.learner.algorithm
+        if rewards is not None and not algo.needs_rewards_to_adapt:
+            why = "it does not adapt" if not algo.adapts else "it adapts from (s, a, s') only, with its learned advantage"
+            raise DeployError(f"rewards are not used by {algo.name} ({why}); call adapt without rewards=")
+        if rewards is None and algo.needs_rewards_to_adapt:
+            raise DeployError(
+                f"{algo.name} adapts from rewards: pass rewards= (shaped like valid, [N] or [K, H]); "
+                "norml and maml-laf adapt without rewards"
+            )
+        transitions, rew = transitions_from_arrays(
+            self.learner.env, observations, actions, next_observations, valid, rewards
+        )
+        used = int(transitions.valid.sum())
+        if not algo.adapts:
+            return AdaptedPolicy(self.config, self.params["policy"], adapted=False, source=self._source(transitions=0))
+        if rew is None:
+            rew = np.zeros(transitions.valid.shape, _FLOAT)  # a placeholder the reward-free step never reads
+        zeros = np.zeros(transitions.valid.shape, _FLOAT)
+        batch = Batch(transitions, rew, np.zeros(transitions.valid.shape, bool), zeros, {})
+        m = self.config.num_tasks
+        tiled = jax.tree_util.tree_map(lambda a: np.ascontiguousarray(np.broadcast_to(a[None], (m, *a.shape))), batch)
+        adapted = self._adapt(self.params, tiled)
+        return AdaptedPolicy(self.config, adapted, adapted=True, source=self._source(transitions=used))
+
+    def __repr__(self) -> str:
+        return f"Agent(env={self.config.env!r}, algo={self.config.algo!r}, iteration={self.iteration})"
+
+
+def is_policy_dir(path: str | Path) -> bool:
+    return (Path(path) / POLICY_META).is_file()
+
+
+def load(path: str | Path, checkpoint: int | None = None) -> "Agent | AdaptedPolicy":
+    """An Agent from a run directory (its latest checkpoint, or iteration `checkpoint`), or the
+    AdaptedPolicy saved in an adapted-policy directory."""
+    path = Path(path)
+    if not path.exists():
+        raise DeployError(f"{str(path)!r} does not exist")
+    if is_policy_dir(path):
+        if checkpoint is not None:
+            raise DeployError(f"{str(path)!r} is an adapted policy: it has no checkpoints to choose from")
+        return AdaptedPolicy.load(path)
+    if checkpoint is None:
+        step = ckpt.latest_dir(path)
+    else:
+        step = path / ckpt.CHECKPOINT_DIR / ckpt.step_name(int(checkpoint))
+        if not (step / "meta.json").is_file():
+            have = ", ".join(map(str, ckpt.available(path))) or "none"
+            raise ckpt.CheckpointError(f"{str(path)!r} has no checkpoint at iteration {checkpoint} (available: {have})")
+    state, config = ckpt.load(step)
+    return Agent(state, config, path)

@@ -1,0 +1,298 @@
+"""Deployment: norml.load, Agent.adapt from recorded transitions, AdaptedPolicy, `norml adapt/rollout`."""
+
+import json
+import subprocess
+import sys
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+
+import norml
+from norml.cli import main
+from norml.deploy import AdaptedPolicy, Agent, DeployError
+from norml.learner import MetaLearner
+from norml.presets import resolve_config
+from norml.training import train
+
+TINY = dict(num_tasks=3, rollouts_per_task=4, eval_every=0, checkpoint_every=0, iterations_per_call=10)
+
+
+def tiny_config(env="point-shaped", algo="norml", **overrides):
+    return resolve_config(env, algo, overrides={**TINY, "iterations": 3, **overrides})
+
+
+def fresh_agent(env="point-shaped", algo="norml", **overrides):
+    """An Agent over freshly initialized meta-parameters (no training needed to test the API)."""
+    config = tiny_config(env, algo, **overrides)
+    learner = MetaLearner.from_config(config)
+    return Agent(jax.jit(learner.init)(jax.random.key(config.seed)), config)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("deploy") / "run"
+    train(tiny_config(), out)
+    return out
+
+
+def training_batch(agent):
+    """The D_train batch and adapted parameters the next training iteration would compute."""
+    learner, state = agent.learner, agent.state
+    _, task_key, train_key, _, _ = jax.random.split(state.key, 5)  # as in MetaLearner.iteration
+    tasks = learner.env.sample_tasks(task_key, agent.config.num_tasks)
+    batch = jax.jit(lambda p, t, k: learner.sample(p, t, k, per_task_params=False))(state.params["policy"], tasks, train_key)
+    return jax.device_get(batch), jax.jit(learner.adapt_tasks)(state.params, batch)
+
+
+def assert_trees_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    for x, y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_adapting_from_recorded_transitions_reproduces_training_exactly(run_dir):
+    agent = norml.load(run_dir)
+    assert isinstance(agent, Agent) and agent.iteration == 3 and agent.config.algo == "norml"
+    batch, adapted = training_batch(agent)
+    for m in range(agent.config.num_tasks):
+        t = batch.transitions
+        policy = agent.adapt(t.observations[m], t.actions[m], t.next_observations[m], valid=t.valid[m])
+        assert policy.adapted
+        # bitwise: the same program as training (vmapped over its M task slots)
+        assert_trees_equal(policy.params, jax.tree_util.tree_map(lambda a: a[m], adapted))
+    # a flat [N, ...] batch of the same transitions: the same step, up to float32 rounding
+    flat = agent.adapt(*(a[0].reshape(-1, a.shape[-1]) for a in (t.observations, t.actions, t.next_observations)))
+    for x, y in zip(jax.tree_util.tree_leaves(flat.params), jax.tree_util.tree_leaves(adapted)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y[0]), rtol=1e-5, atol=1e-6)
+
+
+def test_reward_based_adaptation_reproduces_training_exactly():
+    agent = fresh_agent(algo="maml")
+    batch, adapted = training_batch(agent)
+    t = batch.transitions
+    policy = agent.adapt(t.observations[1], t.actions[1], t.next_observations[1], rewards=batch.rewards[1], valid=t.valid[1])
+    assert_trees_equal(policy.params, jax.tree_util.tree_map(lambda a: a[1], adapted))
+
+
+def recorded(n=6, obs=2, act=2, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, obs)), rng.normal(size=(n, act)), rng.normal(size=(n, obs))
+
+
+@pytest.mark.parametrize("algo", ["norml", "maml-laf"])
+def test_reward_free_algorithms_refuse_rewards(algo):
+    agent = fresh_agent(algo=algo)
+    assert not agent.needs_rewards
+    with pytest.raises(DeployError, match="rewards are not used by " + algo):
+        agent.adapt(*recorded(), rewards=np.zeros(6))
+    assert agent.adapt(*recorded()).adapted
+
+
+@pytest.mark.parametrize("algo", ["maml", "maml-offset"])
+def test_reward_based_algorithms_require_rewards(algo):
+    agent = fresh_agent(algo=algo)
+    assert agent.needs_rewards
+    with pytest.raises(DeployError, match=f"{algo} adapts from rewards: pass rewards="):
+        agent.adapt(*recorded())
+    with pytest.raises(DeployError, match="rewards has leading shape"):
+        agent.adapt(*recorded(), rewards=np.zeros(5))
+    assert agent.adapt(*recorded(), rewards=-np.arange(6.0)).adapted
+
+
+def test_dr_returns_its_meta_policy():
+    agent = fresh_agent(algo="dr")
+    policy = agent.adapt(*recorded())
+    assert not policy.adapted
+    assert_trees_equal(policy.params, agent.params["policy"])
+    with pytest.raises(DeployError, match="rewards are not used by dr"):
+        agent.adapt(*recorded(), rewards=np.zeros(6))
+
+
+def test_bad_inputs_are_clear_errors_naming_the_argument():
+    agent = fresh_agent()
+    obs, act, nxt = recorded()
+    cases = [
+        ((obs[:, :1], act, nxt), {}, r"observations must have shape \(N, 2\) or \(K, H, 2\), got \(6, 1\)"),
+        ((obs, act[:5], nxt), {}, r"actions has leading shape \(5,\), but observations have \(6,\)"),
+        ((obs, act, nxt[None]), {}, "next_observations has leading shape"),
+        ((obs.ravel(), act, nxt), {}, "observations must have shape"),
+        ((obs.astype(str), act, nxt), {}, "observations must hold numbers"),
+        ((obs, [[1, "a"]] * 6, nxt), {}, "actions must hold numbers"),
+        ((obs, act, np.where(np.eye(6, 2) > 0, np.nan, nxt)), {}, r"next_observations has 2 non-finite"),
+        ((obs, act * np.inf, nxt), {}, "actions has 12 non-finite"),
+        ((obs[:0], act[:0], nxt[:0]), {}, "observations is empty"),
+        ((obs, act, nxt), {"valid": np.zeros(6, bool)}, "valid marks no transition"),
+        ((obs, act, nxt), {"valid": np.full(6, 2)}, "valid must be booleans"),
+        ((obs, act, nxt), {"valid": np.ones(5, bool)}, r"valid must have shape \(6,\)"),
+    ]
+    for args, kwargs, message in cases:
+        with pytest.raises(ValueError, match=message):
+            agent.adapt(*args, **kwargs)
+    with pytest.raises(ValueError, match=r"observation must have shape \(2,\)"):
+        agent.policy.act(np.zeros(3))
+    with pytest.raises(ValueError, match="observation has non-finite"):
+        agent.policy.act(np.array([0.0, np.nan]))
+
+
+def test_adapted_policy_save_load_round_trip_and_refusals(tmp_path):
+    agent = fresh_agent()
+    obs, act, nxt = recorded()
+    valid = np.array([1, 1, 1, 1, 0, 0])  # 0/1 integers work as a mask
+    policy = agent.adapt(obs, act, nxt, valid=valid)
+    assert policy.source["transitions"] == 4
+    out = policy.save(tmp_path / "adapted")
+    loaded = norml.load(out)
+    assert isinstance(loaded, AdaptedPolicy) and loaded.adapted and loaded.config == agent.config
+    assert_trees_equal(loaded.params, policy.params)
+    x = np.array([0.3, -0.2], np.float32)
+    np.testing.assert_array_equal(loaded.act(x), policy.act(x))
+    a, b = loaded.act(x, deterministic=False, rng=7), policy.act(x, deterministic=False, rng=7)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, policy.act(x))
+    assert policy.act(np.stack([x, x])).shape == (2, 2)
+
+    with pytest.raises(DeployError, match="already exists"):
+        policy.save(out)
+    policy.save(out, force=True)  # replaces a policy directory whole
+    (tmp_path / "other").mkdir()
+    with pytest.raises(DeployError, match="not an adapted-policy directory"):
+        policy.save(tmp_path / "other", force=True)
+    with pytest.raises(DeployError, match="no checkpoints"):
+        norml.load(out, checkpoint=3)
+
+    # a tampered parameter file is refused
+    data = bytearray((out / "policy.npz").read_bytes())
+    data[-100] ^= 1
+    (out / "policy.npz").write_bytes(bytes(data))
+    with pytest.raises(DeployError, match="corrupted or was modified"):
+        norml.load(out)
+    # a matching hash over different arrays (or a changed config) is refused too
+    policy.save(out, force=True)
+    meta = json.loads((out / "policy.json").read_text())
+    meta["config"]["policy_hidden"] = [8]
+    (out / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(DeployError, match=r"\[.mean.\]\[0\]\[.b.\] is float32\[50\], expected float32\[8\]"):
+        norml.load(out)
+    (out / "policy.json").write_text("{not json")
+    with pytest.raises(DeployError, match="not valid JSON"):
+        norml.load(out)
+
+
+def test_act_in_a_gymnasium_loop_on_cartpole_with_an_unseen_bias():
+    agent = fresh_agent("cartpole-sensor")
+    env = gymnasium.make("norml/CartpoleSensorBias-v0", bias=0.1)  # training draws |b| <= 10 deg
+    rng = np.random.default_rng(0)
+    episodes = []
+    for episode in range(3):  # record with the meta-policy, stochastically
+        observation, _ = env.reset(seed=episode)
+        steps, done = [], False
+        while not done:
+            action = agent.policy.act(observation, deterministic=False, rng=rng)
+            next_observation, _, terminated, truncated, _ = env.step(action)
+            steps.append((observation, action, next_observation))
+            observation, done = next_observation, terminated or truncated
+        episodes.append(steps)
+    s, a, s2 = (np.array([step[i] for ep in episodes for step in ep]) for i in range(3))
+    policy = agent.adapt(s, a, s2)  # (s, a, s') only
+    assert policy.adapted and policy.source["transitions"] == len(s)
+    observation, _ = env.reset(seed=10)
+    total, done = 0.0, False
+    while not done:
+        action = policy.act(observation)
+        assert action.shape == (1,) and action.dtype == np.float32
+        observation, reward, terminated, truncated, _ = env.step(action)
+        total, done = total + reward, terminated or truncated
+    assert total >= 1.0
+    env.close()
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_adapt_then_rollout(run_dir, tmp_path, capsys):
+    env = gymnasium.make("norml/MovePoint-v0", rotation=2.0)
+    agent = norml.load(run_dir)
+    obs, act, nxt = [], [], []
+    observation, _ = env.reset(seed=0)
+    for _ in range(10):
+        action = agent.policy.act(observation, deterministic=False, rng=1)
+        next_observation, *_ = env.step(action)
+        obs.append(observation), act.append(action), nxt.append(next_observation)
+        observation = next_observation
+    transitions = tmp_path / "log.npz"
+    np.savez(transitions, observations=np.array(obs), actions=np.array(act), next_observations=np.array(nxt))
+    out = tmp_path / "adapted"
+    code, stdout, _ = run_cli(["adapt", run_dir, "--transitions", transitions, "--out", out], capsys)
+    assert code == 0 and "adapted from 10 transitions" in stdout
+    expected = agent.adapt(np.array(obs), np.array(act), np.array(nxt))
+    assert_trees_equal(norml.load(out).params, expected.params)
+
+    code, stdout, _ = run_cli(["rollout", out, "--env", "point-shaped", "--task", "2.0", "--episodes", "2"], capsys)
+    assert code == 0
+    lines = stdout.splitlines()
+    assert lines[0].startswith("adapted policy (norml") and "rotation=2.0" in lines[0]
+    returns = [float(line.split("return ")[1].split()[0]) for line in lines if line.startswith("episode")]
+    assert len(returns) == 2 and "mean return over 2 episode(s)" in lines[-1]
+    code, stdout, _ = run_cli(["rollout", run_dir, "--task", "0.5", "--episodes", "1", "--stochastic", "--seed", "3"], capsys)
+    assert code == 0 and stdout.startswith("meta-policy (norml")
+
+
+def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, capsys):
+    obs, act, nxt = recorded(6)
+    good = tmp_path / "good.npz"
+    np.savez(good, observations=obs, actions=act, next_observations=nxt)
+    files = {
+        "missing.npz": dict(observations=obs, actions=act),
+        "nan.npz": dict(observations=obs * np.nan, actions=act, next_observations=nxt),
+        "shape.npz": dict(observations=obs, actions=act[:, :1], next_observations=nxt),
+        "rewards.npz": dict(observations=obs, actions=act, next_observations=nxt, rewards=np.zeros(6)),
+        "extra.npz": dict(observations=obs, actions=act, next_observations=nxt, dones=np.zeros(6)),
+        "object.npz": dict(observations=np.array([None] * 6), actions=act, next_observations=nxt),
+    }
+    for name, arrays in files.items():
+        np.savez(tmp_path / name, **arrays)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("mine")
+    new = tmp_path / "new"
+    cases = [
+        (["adapt", run_dir, "--transitions", tmp_path / "missing.npz", "--out", new], "lacks next_observations"),
+        (["adapt", run_dir, "--transitions", tmp_path / "nan.npz", "--out", new], "observations has 12 non-finite"),
+        (["adapt", run_dir, "--transitions", tmp_path / "shape.npz", "--out", new], "actions must have shape"),
+        (["adapt", run_dir, "--transitions", tmp_path / "rewards.npz", "--out", new], "rewards are not used by norml"),
+        (["adapt", run_dir, "--transitions", tmp_path / "extra.npz", "--out", new], "unknown arrays dones"),
+        (["adapt", run_dir, "--transitions", tmp_path / "object.npz", "--out", new], "not a readable .npz"),
+        (["adapt", run_dir, "--transitions", tmp_path / "junk.npz", "--out", new], "not a readable .npz"),
+        (["adapt", run_dir, "--transitions", tmp_path / "none.npz", "--out", new], "does not exist"),
+        (["adapt", run_dir, "--transitions", good, "--out", existing], "already exists"),
+        (["adapt", run_dir, "--transitions", good, "--out", existing, "--force"], "not an adapted-policy directory"),
+        (["adapt", run_dir, "--checkpoint", 99, "--transitions", good, "--out", new], "no checkpoint at iteration 99"),
+        (["adapt", tmp_path, "--transitions", good, "--out", new], "no checkpoint in"),
+        (["adapt", run_dir, "--out", new], "the following arguments are required: --transitions"),
+        (["rollout", run_dir, "--task", "x"], "--task must be a finite number"),
+        (["rollout", run_dir, "--task", "nan"], "--task must be a finite number"),
+        (["rollout", run_dir, "--env", "cartpole-sensor", "--task", "0.1"], "trained on point-shaped"),
+        (["rollout", run_dir, "--env", "halfcheetah-motor", "--task", "2"], "is 0 (motors as built) or 1"),
+        (["rollout", run_dir, "--env", "moon", "--task", "1"], "unknown --env 'moon'"),
+        (["rollout", run_dir, "--task", "1", "--episodes", "0"], "--episodes must be >= 1"),
+        (["rollout", run_dir, "--task", "1", "--deterministic", "--stochastic"], "not allowed with argument"),
+    ]
+    for args, message in cases:
+        code, stdout, stderr = run_cli(args, capsys)
+        assert code == 2, (args, stdout, stderr)
+        assert stderr.startswith("norml: error: ") and message in stderr, (args, stderr)
+        assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
+    assert not new.exists()
+    assert sorted(p.name for p in existing.iterdir()) == ["keep.txt"] and (existing / "keep.txt").read_text() == "mine"
+
+
+def test_import_norml_stays_light():
+    code = "import sys, norml; assert 'jax' not in sys.modules; assert callable(norml.load); assert 'jax' in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
