@@ -22,8 +22,6 @@ adapt: `adapt` returns its meta-policy.
 from __future__ import annotations
 
 import functools
-import hashlib
-import io
 import json
 import os
 import shutil
@@ -60,10 +58,6 @@ def _compiled_act(policy: GaussianPolicy, env):
         return policy.act_with_noise(params, env.normalize_observation(observation), noise)[0]
 
     return jax.jit(act)
-
-
-def _leaf_name(path) -> str:
-    return jax.tree_util.keystr(path)
 
 
 def _policy_template(config: TrainConfig):
@@ -136,11 +130,7 @@ class AdaptedPolicy:
             raise DeployError(f"{str(out)!r} already exists; choose another directory (or force)")
         if out.exists() and not (out.is_dir() and (out / POLICY_META).is_file()):
             raise DeployError(f"{str(out)!r} exists and is not an adapted-policy directory; it is left as it is")
-        leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(self.params))[0]
-        arrays = {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        payload = buffer.getvalue()
+        payload, record = ckpt.encode_tree(self.params)
         meta = {
             "format": POLICY_FORMAT,
             "format_version": POLICY_FORMAT_VERSION,
@@ -148,8 +138,7 @@ class AdaptedPolicy:
             "adapted": self.adapted,
             "source": self.source,
             "config": self.config.to_dict(),
-            "arrays_sha256": hashlib.sha256(payload).hexdigest(),
-            "leaves": {name: [list(a.shape), str(a.dtype)] for name, a in arrays.items()},
+            **record,
         }
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
@@ -157,8 +146,8 @@ class AdaptedPolicy:
             shutil.rmtree(tmp)
         tmp.mkdir()
         try:
-            ckpt._write_file(tmp / POLICY_ARRAYS, payload)
-            ckpt._write_file(tmp / POLICY_META, (json.dumps(meta, indent=1) + "\n").encode())
+            ckpt.write_file(tmp / POLICY_ARRAYS, payload)
+            ckpt.write_file(tmp / POLICY_META, (json.dumps(meta, indent=1) + "\n").encode())
             if out.exists():  # force: swap the old policy out only once the new one is complete
                 old = out.parent / f".old-{out.name}-{os.getpid()}"
                 os.replace(out, old)
@@ -194,27 +183,8 @@ class AdaptedPolicy:
             payload = (directory / POLICY_ARRAYS).read_bytes()
         except OSError as exc:
             raise DeployError(f"{where}: cannot read {POLICY_ARRAYS} ({exc.strerror})") from None
-        if hashlib.sha256(payload).hexdigest() != meta.get("arrays_sha256"):
-            raise DeployError(f"{where} is corrupted or was modified: {POLICY_ARRAYS} does not match its hash")
-        try:
-            with np.load(io.BytesIO(payload), allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except Exception as exc:  # a damaged zip, or an object array that would need pickle
-            raise DeployError(f"{where}: {POLICY_ARRAYS} is not a plain array archive ({exc})") from None
         _, template = _policy_template(config)
-        paths, treedef = jax.tree_util.tree_flatten_with_path(template)
-        leaves = []
-        for path, spec in paths:
-            name = _leaf_name(path)
-            if name not in arrays:
-                raise DeployError(f"{where} lacks {name}: it does not match its config")
-            array = arrays.pop(name)
-            if array.shape != spec.shape or array.dtype != spec.dtype:
-                raise DeployError(f"{where}: {name} is {array.dtype}{list(array.shape)}, expected {spec.dtype}{list(spec.shape)}")
-            leaves.append(array)
-        if arrays:
-            raise DeployError(f"{where} has unexpected arrays: {', '.join(sorted(arrays))}")
-        params = jax.tree_util.tree_unflatten(treedef, leaves)
+        params = ckpt.decode_tree(payload, meta.get("arrays_sha256"), template, where, DeployError)
         source = meta.get("source") if isinstance(meta.get("source"), dict) else {}
         return cls(config, params, adapted=bool(meta.get("adapted")), source={**source, "loaded_from": str(directory)})
 

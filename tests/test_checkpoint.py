@@ -78,7 +78,7 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(uninterrupt
     out = tmp_path / "run"
     config = small()
     checkpoint.save(out, full.state._replace(iteration=full.state.iteration - 10), config)
-    real_write = checkpoint._write_file
+    real_write = checkpoint.write_file
 
     def dying_write(path, data):
         if path.name == "meta.json":
@@ -86,10 +86,10 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(uninterrupt
             raise Crash  # killed halfway through the second file
         real_write(path, data)
 
-    monkeypatch.setattr(checkpoint, "_write_file", dying_write)
+    monkeypatch.setattr(checkpoint, "write_file", dying_write)
     with pytest.raises(Crash):
         checkpoint.save(out, full.state, config)
-    monkeypatch.setattr(checkpoint, "_write_file", real_write)
+    monkeypatch.setattr(checkpoint, "write_file", real_write)
     assert checkpoint.latest_dir(out).name == "step_000020"
     assert checkpoint.available(out) == [20]
     state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
@@ -111,7 +111,7 @@ def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupt
     data = bytearray((flipped / "arrays.npz").read_bytes())
     data[len(data) // 2] ^= 0xFF
     (flipped / "arrays.npz").write_bytes(bytes(data))
-    with pytest.raises(checkpoint.CheckpointError, match="corrupted"):
+    with pytest.raises(checkpoint.CheckpointError, match="corrupted or was modified"):
         checkpoint.load(flipped)
 
     other_env = copy()

@@ -77,11 +77,11 @@ CHILD = """
 import sys, time
 import norml.training.checkpoint as ckpt
 if sys.argv[1] == "slow-save":
-    write = ckpt._write_file
+    write = ckpt.write_file
     def slow(path, data):
         write(path, data)
         time.sleep(0.5)
-    ckpt._write_file = slow
+    ckpt.write_file = slow
 from norml.cli import main
 raise SystemExit(main(sys.argv[2:]))
 """

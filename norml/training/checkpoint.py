@@ -41,10 +41,51 @@ def _leaf_name(path) -> str:
     return jax.tree_util.keystr(path)
 
 
-def _to_host(state: TrainState) -> dict[str, np.ndarray]:
-    state = state._replace(key=jax.random.key_data(state.key))
-    leaves = jax.tree_util.tree_flatten_with_path(state)[0]
-    return {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
+def encode_tree(tree) -> tuple[bytes, dict[str, Any]]:
+    """An .npz payload of every leaf (named by its pytree path) and its hash/shape record."""
+    leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(tree))[0]
+    arrays = {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    payload = buffer.getvalue()
+    record = {
+        "arrays_sha256": hashlib.sha256(payload).hexdigest(),
+        "leaves": {name: [list(a.shape), str(a.dtype)] for name, a in arrays.items()},
+    }
+    return payload, record
+
+
+def decode_tree(payload: bytes, sha256: str | None, template, where: str, error: type[Exception] = None):
+    """The pytree shaped like `template` from an `encode_tree` payload, after checking everything.
+
+    Refuses (raising `error`, CheckpointError by default) a payload whose hash differs, that is
+    not a plain array archive (never unpickles), or whose arrays do not match the template's
+    paths, shapes and dtypes.
+    """
+    error = error or CheckpointError
+    if hashlib.sha256(payload).hexdigest() != sha256:
+        raise error(f"{where} is corrupted or was modified: its arrays do not match their hash")
+    try:
+        with np.load(io.BytesIO(payload), allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except Exception as exc:  # a damaged zip, or an object array that would need pickle
+        raise error(f"{where}: the array file is not a plain array archive ({exc})") from None
+    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    for path, spec in paths:
+        name = _leaf_name(path)
+        if name not in arrays:
+            raise error(f"{where} lacks {name}: it was written by an incompatible config")
+        array = arrays.pop(name)
+        if array.shape != spec.shape or array.dtype != spec.dtype:
+            raise error(
+                f"{where}: {name} is {array.dtype}{list(array.shape)}, expected {spec.dtype}{list(spec.shape)} "
+                "(incompatible config or damaged file)"
+            )
+        leaves.append(array)
+    if arrays:
+        raise error(f"{where} has unexpected arrays: {', '.join(sorted(arrays))}")
+    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -55,7 +96,8 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _write_file(path: Path, data: bytes) -> None:
+def write_file(path: Path, data: bytes) -> None:
+    """Write and fsync (a rename after it then publishes complete contents)."""
     with open(path, "wb") as f:
         f.write(data)
         f.flush()
@@ -71,30 +113,26 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
     root = Path(run_dir) / CHECKPOINT_DIR
     root.mkdir(parents=True, exist_ok=True)
     iteration = int(state.iteration)
-    arrays = _to_host(state)
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    payload = buffer.getvalue()
+    payload, record = encode_tree(state._replace(key=jax.random.key_data(state.key)))
     meta = {
         "format_version": FORMAT_VERSION,
         "norml_version": norml.__version__,
         "iteration": iteration,
         "config": config.to_dict(),
-        "arrays_sha256": hashlib.sha256(payload).hexdigest(),
-        "leaves": {name: [list(a.shape), str(a.dtype)] for name, a in arrays.items()},
+        **record,
     }
     final = root / step_name(iteration)
     tmp = root / f".tmp-{step_name(iteration)}-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
-    _write_file(tmp / "arrays.npz", payload)
-    _write_file(tmp / "meta.json", json.dumps(meta, indent=1).encode())
+    write_file(tmp / "arrays.npz", payload)
+    write_file(tmp / "meta.json", json.dumps(meta, indent=1).encode())
     _fsync_dir(tmp)
     if final.exists():  # a re-run of the same step (after a resume): replace it whole
         shutil.rmtree(final)
     os.replace(tmp, final)
-    _write_file(root / (LATEST + ".tmp"), final.name.encode())
+    write_file(root / (LATEST + ".tmp"), final.name.encode())
     os.replace(root / (LATEST + ".tmp"), root / LATEST)
     _fsync_dir(root)
     for old in sorted(p for p in root.glob("step_*") if p.is_dir())[:-keep] if keep > 0 else []:
@@ -162,33 +200,10 @@ def load(checkpoint: str | Path, config: TrainConfig | None = None) -> tuple[Tra
         payload = (checkpoint / "arrays.npz").read_bytes()
     except OSError as exc:
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: cannot read arrays.npz ({exc.strerror})") from None
-    if hashlib.sha256(payload).hexdigest() != meta.get("arrays_sha256"):
-        raise CheckpointError(f"checkpoint {str(checkpoint)!r} is corrupted: arrays.npz does not match its hash")
-    try:
-        with np.load(io.BytesIO(payload), allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
-    except Exception as exc:  # a damaged zip, or an object array that would need pickle
-        raise CheckpointError(f"checkpoint {str(checkpoint)!r}: arrays.npz is not a plain array archive ({exc})") from None
-
     learner = MetaLearner.from_config(config)
     template = jax.eval_shape(learner.init, jax.random.key(0))
     template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
-    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
-    leaves = []
-    for path, spec in paths:
-        name = _leaf_name(path)
-        if name not in arrays:
-            raise CheckpointError(f"checkpoint {str(checkpoint)!r} lacks {name}: it was written by an incompatible config")
-        array = arrays.pop(name)
-        if array.shape != spec.shape or array.dtype != spec.dtype:
-            raise CheckpointError(
-                f"checkpoint {str(checkpoint)!r}: {name} is {array.dtype}{list(array.shape)}, "
-                f"expected {spec.dtype}{list(spec.shape)} (incompatible config or damaged file)"
-            )
-        leaves.append(array)
-    if arrays:
-        raise CheckpointError(f"checkpoint {str(checkpoint)!r} has unexpected arrays: {', '.join(sorted(arrays))}")
-    state = jax.tree_util.tree_unflatten(treedef, leaves)
+    state = decode_tree(payload, meta.get("arrays_sha256"), template, f"checkpoint {str(checkpoint)!r}")
     state = state._replace(key=jax.random.wrap_key_data(state.key))
     if int(state.iteration) != meta.get("iteration"):
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: iteration in meta.json and arrays disagree")
