@@ -80,6 +80,25 @@ def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict 
     return row
 
 
+def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats: int) -> dict:
+    """Seconds per iteration of `num_seeds` vmapped seeds beside one seed, in the same run."""
+    config = resolve_config(env, algo, overrides={"iterations_per_call": iterations})
+    learner = MetaLearner.from_config(config)
+    single = jax.jit(learner.init)(jax.random.key(0))
+    stacked = jax.jit(jax.vmap(learner.init))(jax.numpy.stack([jax.random.key(s) for s in range(num_seeds)]))
+    times = {}
+    for name, state, axis in (("single", single, False), ("vmapped", stacked, True)):
+        compiled = make_chunk_runner(learner, state, seeds_axis=axis).lower(state, iterations).compile()
+        jax.block_until_ready(compiled(state, iterations))
+        times[name] = _best_of(lambda: compiled(state, iterations), repeats) / iterations
+    return {
+        "env": env, "algo": algo, "seeds": num_seeds,
+        "s_per_iteration_one_seed": round(times["single"], 5),
+        "s_per_iteration_all_seeds_vmapped": round(times["vmapped"], 5),
+        "speedup_over_sequential": round(num_seeds * times["single"] / times["vmapped"], 2),
+    }
+
+
 def whole_process(env: str, algo: str, iterations: int) -> float:
     """Wall-clock seconds of `norml train` in a fresh process: import, compile, run, write."""
     import tempfile
@@ -99,6 +118,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=20, help="iterations per timed call")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--whole-process", action="store_true", help="also time 1000 iterations of `norml train`")
+    parser.add_argument("--seeds-speedup", type=int, metavar="S", help="also time S vmapped seeds against one seed")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args()
 
@@ -118,6 +138,14 @@ def main() -> None:
                 row = measure(env, algo, args.iterations, args.repeats)
             rows.append(row)
             print("| " + " | ".join(str(row.get(k, "")) for k in header) + " |", flush=True)
+    if args.seeds_speedup:
+        for env in args.envs.split(","):
+            for algo in args.algos.split(","):
+                row = seeds_speedup(env, algo, args.seeds_speedup, args.iterations, args.repeats)
+                rows.append(row)
+                print(f"{args.seeds_speedup} seeds vmapped, {env} {algo}: {row['s_per_iteration_all_seeds_vmapped']} s/iteration "
+                      f"against {row['s_per_iteration_one_seed']} for one seed: {row['speedup_over_sequential']}x over sequential",
+                      flush=True)
     if args.whole_process:
         for env in args.envs.split(","):
             for algo in args.algos.split(","):

@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--env", help="environment: " + ", ".join(_env_names()))
     train.add_argument("--algo", help="algorithm: " + ", ".join(ALGORITHMS))
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    train.add_argument("--seeds", metavar="LIST", help="several seeds in one compiled run, e.g. 0-4 or 0,3,7 (writes DIR/seed_<s>/)")
     train.add_argument("--network", choices=("paper", "reference"),
                        help="network sizes over the preset: the paper's (2x50 tanh policy, 2x50 ReLU A_psi) or the reference code's")
     train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
@@ -93,14 +94,67 @@ def build_parser() -> argparse.ArgumentParser:
     from norml.cli_deploy import add_parsers as add_deploy_parsers  # adapt, rollout
 
     add_deploy_parsers(sub)
+    from norml.cli_figures import add_parsers as add_figures_parsers  # figures
+
+    add_figures_parsers(sub)
+    from norml.sweep import add_parser as add_sweep_parser  # sweep (Optuna imported only when run)
+
+    add_sweep_parser(sub)
     return parser
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,3,7' -> [0, 3, 7]; '1-2,5' -> [1, 2, 5]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                lo, hi = part.split("-", 1)
+                seeds.extend(range(int(lo), int(hi) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise CliError(f"--seeds must look like 0-4 or 0,3,7, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise CliError(f"--seeds must name distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _resolve_resume(args, file_fields, overrides):
+    """The config and the seeds of the run being resumed (one run dir, or seed_<s>/ dirs)."""
+    from norml.config import apply_overrides, validate
+    from norml.training import checkpoint
+
+    out = Path(args.resume)
+    if args.out and Path(args.out) != out:
+        raise CliError("--resume continues a run in its own directory; drop --out")
+    if args.network or args.seeds:
+        raise CliError("--network and --seeds are fixed by the run being resumed; drop them")
+    seed_dirs = sorted(out.glob("seed_*"), key=lambda p: p.name)
+    seeds = None
+    probe = out
+    if seed_dirs and not (out / checkpoint.CHECKPOINT_DIR).exists():
+        try:
+            seeds = sorted(int(p.name[len("seed_"):]) for p in seed_dirs)
+        except ValueError:
+            raise CliError(f"{str(out)!r} holds seed directories with bad names") from None
+        probe = seed_dirs[0]
+    try:
+        meta = checkpoint.read_meta(checkpoint.latest_dir(probe))
+        stored = checkpoint.config_of(meta)
+    except checkpoint.CheckpointError as exc:
+        raise CliError(str(exc)) from None
+    for key, value in (("env", args.env), ("algo", args.algo)):
+        if value is not None and value != getattr(stored, key):
+            raise CliError(f"--{key} {value} does not match the run's {key} {getattr(stored, key)!r}")
+    config = validate(apply_overrides(apply_overrides(stored, file_fields), overrides))
+    return config, str(out), seeds, meta["iteration"]
 
 
 def _train(args) -> int:
     from norml.presets import resolve_config
-    from norml.training.train import NonFiniteError, RunDirError, prepare_run_dir, train
-
     from norml.training import checkpoint
+    from norml.training.train import NonFiniteError, RunDirError, prepare_run_dir, seed_dir, train, train_seeds
 
     file_fields = load_config_file(args.config) if args.config else {}
     overrides = {
@@ -108,32 +162,21 @@ def _train(args) -> int:
         for name, value in vars(args).items()
         if name.startswith("field_") and value is not None
     }
+    done_before = 0
     if args.resume:
-        out = args.resume
-        if args.out and Path(args.out) != Path(out):
-            raise CliError("--resume continues a run in its own directory; drop --out")
-        if args.network:
-            raise CliError("--network is fixed by the run being resumed; drop it")
-        try:
-            meta = checkpoint.read_meta(checkpoint.latest_dir(out))
-            stored = checkpoint.config_of(meta)
-        except checkpoint.CheckpointError as exc:
-            raise CliError(str(exc)) from None
-        for key, value in (("env", args.env), ("algo", args.algo)):
-            if value is not None and value != getattr(stored, key):
-                raise CliError(f"--{key} {value} does not match the run's {key} {getattr(stored, key)!r}")
-        from norml.config import apply_overrides, validate
-
-        config = validate(apply_overrides(apply_overrides(stored, file_fields), overrides))
+        config, out, seeds, done_before = _resolve_resume(args, file_fields, overrides)
     else:
         if not args.env or not args.algo:
             raise CliError("train needs --env and --algo (or --resume DIR)")
+        seeds = parse_seeds(args.seeds) if args.seeds else None
+        if seeds is not None and "seed" in overrides:
+            raise CliError("give either --seed or --seeds")
         config = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
-        out = args.out or str(
-            Path("runs") / f"{config.env}-{config.algo}-seed{config.seed}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-        )
-        try:
-            prepare_run_dir(out, args.force)  # refuse a used or unwritable directory before any work
+        label = f"seeds{args.seeds}" if seeds else f"seed{config.seed}"
+        out = args.out or str(Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
+        try:  # refuse a used or unwritable directory before any work
+            for path in [seed_dir(out, s) for s in seeds] if seeds else [out]:
+                prepare_run_dir(path, args.force)
         except RunDirError as exc:
             raise CliError(str(exc)) from None
     bar = None
@@ -141,17 +184,21 @@ def _train(args) -> int:
         from tqdm import tqdm
 
         bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
-        if args.resume:
-            bar.update(meta["iteration"])
+        bar.update(done_before)
 
-    def on_chunk(rows):
+    def on_chunk(chunk):
         if bar is not None:
-            last = rows[-1]
-            bar.set_postfix(pre=f"{last['pre_return']:.3f}", post=f"{last['post_return']:.3f}", refresh=False)
-            bar.update(len(rows))
+            runs = chunk if seeds else [chunk]
+            pre = sum(r[-1]["pre_return"] for r in runs) / len(runs)
+            post = sum(r[-1]["post_return"] for r in runs) / len(runs)
+            bar.set_postfix(pre=f"{pre:.3f}", post=f"{post:.3f}", refresh=False)
+            bar.update(len(runs[0]))
 
     try:
-        result = train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
+        if seeds:
+            results = train_seeds(config, seeds, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
+        else:
+            results = [train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))]
     except (RunDirError, checkpoint.CheckpointError) as exc:
         raise CliError(str(exc)) from None
     except NonFiniteError as exc:
@@ -160,17 +207,20 @@ def _train(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-    last = result.metrics[-1]
-    window = min(50, len(result.metrics))
-    steps_per_second = last["env_steps"] / max(result.wall_seconds, 1e-9)
+    first = results[0]
+    steps = sum(r.metrics[-1]["env_steps"] for r in results)
     print(
-        f"done: {config.algo} on {config.env}, {len(result.metrics)} iterations in {result.wall_seconds:.1f} s "
-        f"(first call incl. compile {result.compile_seconds:.1f} s), {last['env_steps']:,} env steps "
-        f"({steps_per_second:,.0f}/s)\n"
-        f"  pre_return {result.final('pre_return', window):.4f}, post_return {result.final('post_return', window):.4f}"
-        f" (mean of the last {window} iterations)\n"
-        f"  wrote {result.out_dir}/config.json and metrics.jsonl"
+        f"done: {config.algo} on {config.env}, {len(first.metrics)} iterations x {len(results)} seed(s) in "
+        f"{first.wall_seconds:.1f} s (first call incl. compile {first.compile_seconds:.1f} s), {steps:,} env steps "
+        f"({steps / max(first.wall_seconds, 1e-9):,.0f}/s)"
     )
+    for seed, result in zip(seeds or [config.seed], results):
+        window = min(50, len(result.metrics))
+        print(
+            f"  seed {seed}: pre_return {result.final('pre_return', window):.4f}, "
+            f"post_return {result.final('post_return', window):.4f} (mean of the last {window} iterations)"
+        )
+    print(f"  wrote {out}: config.json, metrics.jsonl and checkpoints{' per seed_<s>/' if seeds else ''}")
     return 0
 
 
@@ -224,10 +274,18 @@ def main(argv: list[str] | None = None) -> int:
             return _presets()
         if args.command == "eval":
             return _eval(args)
+        if args.command == "sweep":
+            from norml.sweep import run_sweep
+
+            return run_sweep(args)
         if args.command in ("adapt", "rollout"):
             from norml import cli_deploy
 
             return cli_deploy.run_adapt(args) if args.command == "adapt" else cli_deploy.run_rollout(args)
+        if args.command == "figures":
+            from norml import cli_figures
+
+            return cli_figures.run_figures(args)
         parser.print_help()
         return EXIT_USAGE
     except (CliError, ConfigError) as exc:

@@ -73,17 +73,22 @@ class TrainResult:
         return float(np.mean(values)) if values else float("nan")
 
 
-def make_chunk_runner(learner: MetaLearner, state: TrainState) -> Callable[[TrainState, int], tuple]:
-    """A jitted (state, n) -> (state, metrics[chunk]) running n <= chunk iterations."""
+def make_chunk_runner(learner: MetaLearner, state: TrainState, seeds_axis: bool = False) -> Callable[[TrainState, int], tuple]:
+    """A jitted (state, n) -> (state, metrics[chunk]) running n <= chunk iterations.
+
+    With `seeds_axis` the state carries a leading seed axis and every iteration is vmapped over
+    it: several seeds train in one compiled program.
+    """
     chunk = learner.config.iterations_per_call
-    metric_shapes = jax.eval_shape(learner.iteration, state)[1]
+    step = jax.vmap(learner.iteration) if seeds_axis else learner.iteration
+    metric_shapes = jax.eval_shape(step, state)[1]
 
     def run(state, n):
         buffers = jax.tree_util.tree_map(lambda s: jnp.zeros((chunk, *s.shape), s.dtype), metric_shapes)
 
         def body(i, carry):
             state, buffers = carry
-            state, metrics = learner.iteration(state)
+            state, metrics = step(state)
             return state, jax.tree_util.tree_map(lambda b, m: b.at[i].set(m), buffers, metrics)
 
         return jax.lax.fori_loop(0, n, body, (state, buffers))
@@ -136,41 +141,62 @@ def _boundaries(config: TrainConfig, done: int) -> int:
     return end
 
 
-def make_evaluator(learner: MetaLearner) -> Callable[[TrainState], dict]:
-    """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation."""
-    tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
-    run = jax.jit(lambda params, key: learner.evaluate(params, tasks, key))
+def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[TrainState], list[dict]]:
+    """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation.
 
-    def evaluate(state: TrainState) -> dict:
-        key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(state.iteration))
-        out = jax.device_get(run(state.params, key))
-        pre, pre_hw = mean_and_half_width(out["pre_returns"])
-        post, post_hw = mean_and_half_width(out["post_returns"])
-        return {"eval_pre_return": pre, "eval_pre_return_ci95": pre_hw, "eval_post_return": post, "eval_post_return_ci95": post_hw}
+    Returns one dict per seed (one in all without `seeds_axis`); every seed sees the same tasks.
+    """
+    tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
+    run = lambda params, key: learner.evaluate(params, tasks, key)
+    run = jax.jit(jax.vmap(run, in_axes=(0, None)) if seeds_axis else run)
+
+    def evaluate(state: TrainState) -> list[dict]:
+        iteration = int(state.iteration[0] if seeds_axis else state.iteration)
+        out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(EVAL_SEED), iteration)))
+        per_seed = [out] if not seeds_axis else [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
+        results = []
+        for o in per_seed:
+            pre, pre_hw = mean_and_half_width(o["pre_returns"])
+            post, post_hw = mean_and_half_width(o["post_returns"])
+            results.append({"eval_pre_return": pre, "eval_pre_return_ci95": pre_hw,
+                            "eval_post_return": post, "eval_post_return_ci95": post_hw})
+        return results
 
     return evaluate
 
 
-def iterate_training(config: TrainConfig, state: TrainState | None = None) -> Iterator[tuple[TrainState, list[dict], float]]:
-    """Yields (state, metrics of the chunk, seconds of the chunk) chunk by chunk, from `state` if given."""
+def iterate_training(
+    config: TrainConfig, state: TrainState | None = None, num_seeds: int | None = None
+) -> Iterator[tuple[TrainState, list[list[dict]], float]]:
+    """Yields (state, rows of the chunk per seed, seconds of the chunk) chunk by chunk.
+
+    `num_seeds=None`: one run, `state` from config.seed unless given. Otherwise `state` is
+    required and stacked over seeds (leading axis), and one program trains them all.
+    """
     learner = MetaLearner.from_config(config)
     if state is None:
         state = jax.jit(learner.init)(jax.random.key(config.seed))  # one compile, not ~100 eager ops
-    runner = make_chunk_runner(learner, state)
-    evaluate = make_evaluator(learner) if config.eval_every > 0 else None
-    done = int(state.iteration)
+    seeds_axis = num_seeds is not None
+    runner = make_chunk_runner(learner, state, seeds_axis)
+    evaluate = make_evaluator(learner, seeds_axis) if config.eval_every > 0 else None
+    done = int(state.iteration[0] if seeds_axis else state.iteration)
     while done < config.iterations:
         end = _boundaries(config, done)
         start = time.perf_counter()
         state, buffers = runner(state, end - done)
         host = jax.device_get(buffers)
-        rows = [{k: v[i].item() for k, v in host.items()} for i in range(end - done)]
-        for i, row in enumerate(rows):
-            row["iteration"] = done + i + 1
+        runs = []
+        for seed_index in range(num_seeds or 1):
+            pick = (lambda v, i: v[i, seed_index]) if seeds_axis else (lambda v, i: v[i])
+            rows = [{k: pick(v, i).item() for k, v in host.items()} for i in range(end - done)]
+            for i, row in enumerate(rows):
+                row["iteration"] = done + i + 1
+            runs.append(rows)
         done = end
         if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
-            rows[-1].update(evaluate(state))  # the held-out returns of the parameters after `done` iterations
-        yield state, rows, time.perf_counter() - start
+            for rows, result in zip(runs, evaluate(state)):
+                rows[-1].update(result)  # the held-out returns of the parameters after `done` iterations
+        yield state, runs, time.perf_counter() - start
 
 
 def _read_metrics(path: Path, upto: int) -> list[dict]:
@@ -187,6 +213,95 @@ def _read_metrics(path: Path, upto: int) -> list[dict]:
     return rows
 
 
+class _RunLog:
+    """One run directory's metrics.jsonl, cumulative counters and checkpoints (or memory only)."""
+
+    def __init__(self, out: Path | None, config: TrainConfig, kept: list[dict], append: bool):
+        self.out, self.config = out, config
+        self.metrics = list(kept)
+        self.env_steps = kept[-1]["env_steps"] if kept else 0
+        self.wall_offset = kept[-1]["wall_time"] if kept else 0.0
+        self.file = open(out / "metrics.jsonl", "a" if append else "w") if out is not None else None
+
+    def write(self, rows: list[dict], elapsed: float) -> None:
+        for row in rows:
+            del row["parameters_finite"]
+            self.env_steps += int(row["env_steps"])
+            row["env_steps"] = self.env_steps
+            row["wall_time"] = round(self.wall_offset + elapsed, 4)
+            ordered = {k: row[k] for k in ("iteration", "pre_return", "post_return", "env_steps", "wall_time")}
+            ordered.update({k: v for k, v in row.items() if k not in ordered})
+            self.metrics.append(ordered)
+            if self.file is not None:
+                self.file.write(json.dumps(ordered) + "\n")
+        if self.file is not None:
+            self.file.flush()
+
+    def checkpoint(self, state: TrainState) -> None:
+        done, c = int(state.iteration), self.config
+        if self.out is not None and ((c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations):
+            checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+
+
+def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) -> tuple[TrainState | None, list[dict]]:
+    """Prepare a run directory; on resume, its checkpointed state and the metrics rows up to it."""
+    if not resume:
+        if out is not None:
+            prepare_run_dir(out, force)
+            write_json_atomic(out / "config.json", run_metadata(config))
+        return None, []
+    if out is None:
+        raise RunDirError("resume needs the run directory")
+    state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
+    kept = _read_metrics(out / "metrics.jsonl", int(state.iteration))
+    if len(kept) != int(state.iteration):
+        raise RunDirError(f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}")
+    write_json_atomic(out / "config.json", run_metadata(config))  # overrides given on resume are recorded
+    tmp = out / "metrics.jsonl.tmp"
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+    os.replace(tmp, out / "metrics.jsonl")
+    return state, kept
+
+
+def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, seed: int | None) -> NonFiniteError:
+    good = checkpoint.available(out) if out is not None else []
+    where = f"; the last good checkpoint is step {good[-1]}" if good else ""
+    hint = f" (resume with: norml train --resume {out} --outer-lr SMALLER)" if good else ""
+    which = f" (seed {seed})" if seed is not None else ""
+    return NonFiniteError(f"non-finite value in {bad[1]} at iteration {iteration}{which}: training stopped{where}{hint}")
+
+
+def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list[_RunLog], seeds_axis: bool, on_chunk):
+    """The shared loop of `train` and `train_seeds`; returns (final state, compile seconds, wall seconds)."""
+    start = time.perf_counter()
+    compile_seconds = 0.0
+    state = states
+    try:
+        for chunk_index, (state, runs, seconds) in enumerate(iterate_training(configs[0], states, len(configs) if seeds_axis else None)):
+            if chunk_index == 0:
+                compile_seconds = seconds  # the first call compiles (and runs one chunk)
+            elapsed = time.perf_counter() - start
+            bads = [_first_nonfinite(rows) for rows in runs]
+            cut = min((b[0] for b in bads if b is not None), default=None)
+            for rows, log in zip(runs, logs):
+                log.write(rows if cut is None else rows[:cut], elapsed)  # seeds stay aligned
+            if cut is not None:
+                i = next(i for i, b in enumerate(bads) if b is not None and b[0] == cut)
+                raise _nonfinite_error(bads[i], runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None)
+            for i, log in enumerate(logs):
+                log.checkpoint(jax.tree_util.tree_map(lambda a: a[i], state) if seeds_axis else state)
+            if on_chunk is not None:
+                on_chunk(runs if seeds_axis else runs[0])
+    finally:
+        for log in logs:
+            log.close()
+    return state, compile_seconds, time.perf_counter() - start
+
+
 def train(
     config: TrainConfig,
     out_dir: str | Path | None = None,
@@ -200,65 +315,51 @@ def train(
     the checkpoint are dropped and redone, so the result equals an uninterrupted run's.
     """
     out = Path(out_dir) if out_dir is not None else None
-    state, kept = None, []
+    state, kept = _open_run(out, config, force, resume)
+    log = _RunLog(out, config, kept, append=resume)
+    state, compile_seconds, wall = _run([config], [out], state, [log], False, on_chunk)
+    return TrainResult(out, state, log.metrics, compile_seconds, wall)
+
+
+def seed_dir(out_dir: str | Path, seed: int) -> Path:
+    return Path(out_dir) / f"seed_{seed}"
+
+
+def train_seeds(
+    config: TrainConfig,
+    seeds: list[int],
+    out_dir: str | Path | None = None,
+    force: bool = False,
+    on_chunk: Callable[[list[list[dict]]], None] | None = None,
+    resume: bool = False,
+) -> list[TrainResult]:
+    """Train `config` for every seed in one compiled program (the iteration vmapped over seeds).
+
+    Each seed is an ordinary run directory `out_dir/seed_<s>/` (config.json with that seed,
+    metrics.jsonl, checkpoints), so every other command reads it as a single run. Seeds resume
+    together, from their latest common checkpoint iteration.
+    """
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise RunDirError(f"seeds must be distinct and at least one, got {seeds}")
+    configs = [config.replace(seed=s) for s in seeds]
+    outs = [seed_dir(out_dir, s) if out_dir is not None else None for s in seeds]
     if resume:
-        if out is None:
-            raise RunDirError("resume needs the run directory")
-        state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
-        kept = _read_metrics(out / "metrics.jsonl", int(state.iteration))
-        if len(kept) != int(state.iteration):
-            raise RunDirError(f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}")
-        write_json_atomic(out / "config.json", run_metadata(config))  # overrides given on resume are recorded
-        tmp = out / "metrics.jsonl.tmp"
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-        os.replace(tmp, out / "metrics.jsonl")
-    elif out is not None:
-        prepare_run_dir(out, force)
-        write_json_atomic(out / "config.json", run_metadata(config))
-    metrics_file = open(out / "metrics.jsonl", "a" if resume else "w") if out is not None else None
-    result = TrainResult(out, state, metrics=list(kept))  # type: ignore[arg-type]
-    env_steps = kept[-1]["env_steps"] if kept else 0
-    wall_offset = kept[-1]["wall_time"] if kept else 0.0
-    start = time.perf_counter()
-    try:
-        for chunk_index, (state, rows, seconds) in enumerate(iterate_training(config, state)):
-            if chunk_index == 0:
-                result.compile_seconds = seconds  # the first call compiles (and runs one chunk)
-            now = wall_offset + time.perf_counter() - start
-            bad = _first_nonfinite(rows)
-            if bad is not None:
-                bad_iteration = rows[bad[0]]["iteration"]
-                rows = rows[: bad[0]]  # the good iterations before it are kept in metrics.jsonl
-            for row in rows:
-                del row["parameters_finite"]
-                env_steps += int(row["env_steps"])
-                row["env_steps"] = env_steps
-                row["wall_time"] = round(now, 4)
-                ordered = {k: row[k] for k in ("iteration", "pre_return", "post_return", "env_steps", "wall_time")}
-                ordered.update({k: v for k, v in row.items() if k not in ordered})
-                result.metrics.append(ordered)
-                if metrics_file is not None:
-                    metrics_file.write(json.dumps(ordered) + "\n")
-            if bad is not None:
-                if metrics_file is not None:
-                    metrics_file.flush()
-                good = checkpoint.available(out) if out is not None else []
-                where = f"; the last good checkpoint is step {good[-1]}" if good else ""
-                hint = f" (resume with: norml train --resume {out} --outer-lr SMALLER)" if good else ""
-                raise NonFiniteError(
-                    f"non-finite value in {bad[1]} at iteration {bad_iteration}: "
-                    f"training stopped{where}{hint}"
-                )
-            if metrics_file is not None:
-                metrics_file.flush()
-                done = int(state.iteration)
-                if (config.checkpoint_every > 0 and done % config.checkpoint_every == 0) or done == config.iterations:
-                    checkpoint.save(out, state, config, keep=config.keep_checkpoints)
-            result.state = state
-            if on_chunk is not None:
-                on_chunk(rows)
-    finally:
-        if metrics_file is not None:
-            metrics_file.close()
-    result.wall_seconds = time.perf_counter() - start
-    return result
+        common = set.intersection(*(set(checkpoint.available(o)) for o in outs)) if out_dir is not None else set()
+        if not common:
+            raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
+        step = checkpoint.step_name(max(common))
+        for o in outs:  # point every seed at the common step, so each resumes from the same iteration
+            (o / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).write_text(step)
+    opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs)]
+    learner = MetaLearner.from_config(config)
+    init = jax.jit(jax.vmap(learner.init))
+    if resume:
+        states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
+    else:
+        states = init(jnp.stack([jax.random.key(s) for s in seeds]))
+    logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened)]
+    state, compile_seconds, wall = _run(configs, outs, states, logs, True, on_chunk)
+    return [
+        TrainResult(o, jax.tree_util.tree_map(lambda a: a[i], state), log.metrics, compile_seconds, wall)
+        for i, (o, log) in enumerate(zip(outs, logs))
+    ]

@@ -1,0 +1,213 @@
+"""`norml figures`: files exist, and the data behind every plot is what the runs say."""
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from norml.cli import main
+from norml.evaluation import mean_and_half_width
+from norml.figures import find_runs, learning_curve_data, make_figures
+from norml.learner import MetaLearner
+from norml.presets import resolve_config
+from norml.training import checkpoint, train
+
+SMALL = dict(iterations=10, num_tasks=4, rollouts_per_task=5, eval_every=5, eval_tasks=4, checkpoint_every=5,
+             keep_checkpoints=0, policy_hidden=(16, 16), advantage_hidden=(16, 16))
+
+
+def small(algo, seed=0, env="point-shaped", **overrides):
+    return resolve_config(env, algo, overrides={**SMALL, "seed": seed, **overrides})
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """norml (2 seeds, laid out two levels down as ALGO/seed_S) and maml-laf (1 seed)."""
+    root = tmp_path_factory.mktemp("runs")
+    for algo, seed in (("norml", 0), ("norml", 1), ("maml-laf", 0)):
+        train(small(algo, seed), root / algo / f"seed_{seed}")
+    return root
+
+
+@pytest.fixture(scope="module")
+def figs(runs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("figs") / "out"
+    assert main(["figures", str(runs), "--out", str(out), "--rollout-counts", "1,3", "--seed", "7"]) == 0
+    return out
+
+
+def load(out, name):
+    return json.loads((out / f"{name}.json").read_text())
+
+
+def metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
+    for name in ("learning_curves", "advantage", "trajectories", "rollout_counts"):
+        for ext in ("png", "pdf", "json"):
+            path = figs / f"{name}_point-shaped.{ext}"
+            assert path.is_file() and path.stat().st_size > 0, path
+    assert (figs / "learning_curves_point-shaped.png").read_bytes()[:4] == b"\x89PNG"
+    assert (figs / "learning_curves_point-shaped.pdf").read_bytes()[:4] == b"%PDF"
+    report = (figs / "report.md").read_text()
+    for section in ("Learning curves", "Learned advantage", "Trajectories", "pitch", "adaptation rollouts"):
+        assert section in report
+    assert "skipped: no half-cheetah norml or dr runs" in report
+    assert "no maml run with checkpoints: one curve only" in report
+    assert not list(figs.glob("pitch_*"))
+
+
+def test_learning_curves_are_the_mean_and_ci_over_seeds_of_the_eval_rows(runs, figs):
+    data = load(figs, "learning_curves_point-shaped")
+    norml = data["algorithms"]["norml"]
+    assert norml["source"] == "eval_post_return" and norml["seeds"] == [0, 1]
+    assert norml["iterations"] == [5, 10]
+    rows = [{r["iteration"]: r["eval_post_return"] for r in metrics(runs / "norml" / f"seed_{s}") if "eval_post_return" in r}
+            for s in (0, 1)]
+    for j, it in enumerate((5, 10)):
+        mean, hw = mean_and_half_width([rows[0][it], rows[1][it]])
+        assert norml["mean"][j] == pytest.approx(mean)
+        assert norml["ci95"][j] == pytest.approx(hw)
+    laf = data["algorithms"]["maml-laf"]
+    assert laf["seeds"] == [0] and laf["ci95"] == [None, None]  # one seed: no band
+    assert set(data["algorithms"]) == {"norml", "maml-laf"}
+
+
+def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, tmp_path):
+    config = small("maml", eval_every=0)
+    run = tmp_path / "maml"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))
+    (run / "metrics.jsonl").write_text("".join(json.dumps({"iteration": i, "post_return": -float(i)}) + "\n" for i in (1, 2, 3)))
+    found = find_runs([run])
+    d = learning_curve_data("point-shaped", {"maml": found})["algorithms"]["maml"]
+    assert d["source"] == "post_return" and not d["held_out"]
+    assert d["iterations"] == [1, 2, 3] and d["mean"] == [-1.0, -2.0, -3.0]
+    out = tmp_path / "figs"
+    result = make_figures([run], out)
+    assert list(result["figures"]) == ["learning_curves_point-shaped"]  # nothing else without checkpoints
+    report = (out / "report.md").read_text()
+    assert "training post_return" in report and len(result["skipped"]) == 4
+
+
+def test_polar_advantage_equals_a_psi_evaluated_directly(runs, figs):
+    data = load(figs, "advantage_point-shaped")
+    assert [(d["algo"], d["seed"]) for d in data["runs"]] == [("norml", 0), ("norml", 1), ("maml-laf", 0)]
+    d = data["runs"][0]
+    assert [c["iteration"] for c in d["checkpoints"]] == [5, 10]
+    omega = np.deg2rad(np.asarray(d["omega_deg"]))
+    assert len(omega) == 360 and d["omega_deg"][0] == 0.0 and d["omega_deg"][-1] == 359.0
+    actions = np.stack([np.cos(omega), np.sin(omega)], -1)
+    s_next = np.clip(actions, -2.0, 2.0)  # s = (0, 0), no rotation
+    np.testing.assert_allclose(d["next_state"], s_next, atol=1e-6)
+    learner = MetaLearner.from_config(small("norml"))
+    for c in d["checkpoints"]:
+        state, _ = checkpoint.load(runs / "norml" / "seed_0" / "checkpoints" / checkpoint.step_name(c["iteration"]))
+        direct = learner.advantage_net(state.params["advantage"], jnp.zeros((360, 2)), jnp.asarray(actions, jnp.float32),
+                                       jnp.asarray(s_next / 2.0, jnp.float32))  # observations normalized by the bound 2
+        np.testing.assert_allclose(c["advantage"], np.asarray(direct), rtol=1e-5, atol=1e-6)
+        assert c["argmax_deg"] == d["omega_deg"][int(np.argmax(direct))]
+
+
+def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
+    data = load(figs, "trajectories_point-shaped")
+    by_algo = {d["algo"]: d for d in data["runs"]}
+    assert set(by_algo["norml"]["panels"]) == {"meta", "meta_offset", "fine_tuned"}
+    assert set(by_algo["maml-laf"]["panels"]) == {"meta", "fine_tuned"}  # no offset to add
+    for d in data["runs"]:
+        assert d["seed"] == 0 and d["iteration"] == 10 and d["task_rotation"] == 0.0
+        for panel in d["panels"].values():
+            assert len(panel["paths"]) == 10 and len(panel["returns"]) == 10
+            for path in panel["paths"]:
+                p = np.asarray(path)
+                assert p.shape == (11, 2)  # the start and H = 10 steps
+                np.testing.assert_array_equal(p[0], [0.0, 0.0])
+                assert np.all(np.abs(p) <= 2.0)
+                assert np.all(np.linalg.norm(np.diff(p, axis=0), axis=1) <= math.sqrt(2) + 1e-5)  # clipped actions
+                # shaped reward: the return is minus the summed distances of the visited positions to the goal
+            rewards = [-np.linalg.norm(np.asarray(path)[1:] - [1.0, 0.0], axis=1).sum() for path in panel["paths"]]
+            np.testing.assert_allclose(panel["returns"], rewards, rtol=1e-4)
+
+
+def test_rollout_count_curve_has_one_point_per_count(figs):
+    data = load(figs, "rollout_counts_point-shaped")
+    assert data["rollout_counts"] == [1, 3] and data["seed"] == 7
+    norml = data["algorithms"]["norml"]
+    assert set(data["algorithms"]) == {"norml"}
+    assert len(norml["post_mean"]) == len(norml["post_ci95"]) == len(norml["pre_mean"]) == 2
+    assert len(norml["per_seed_post"]) == 2 and all(len(row) == 2 for row in norml["per_seed_post"])
+    for j in range(2):
+        assert norml["post_mean"][j] == pytest.approx(np.mean([row[j] for row in norml["per_seed_post"]]))
+    assert norml["ci_over"] == "seeds" and all(r["iteration"] == 10 for r in norml["runs"])
+
+
+def _fake_run(path):
+    path.mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps({"config": small("norml").to_dict()}))
+    (path / "metrics.jsonl").write_text(json.dumps({"iteration": 1, "post_return": -1.0}) + "\n")
+    return path
+
+
+def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    run = _fake_run(tmp_path / "ok")
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "config.json").write_text("{not json")
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = [
+        (["figures", str(empty), "--out", str(tmp_path / "o")], "no runs found"),
+        (["figures", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], "does not exist"),
+        (["figures", str(broken), "--out", str(tmp_path / "o")], "config.json is not valid JSON"),
+        (["figures", str(run), "--out", str(a_file)], "is not a directory"),
+        (["figures", str(run), "--out", str(tmp_path / "o"), "--rollout-counts", "1,x"], "--rollout-counts"),
+        (["figures", str(run), "--out", str(tmp_path / "o"), "--rollout-counts", "0"], "--rollout-counts"),
+        (["figures", str(run)], "--out"),
+    ]
+    for argv, words in cases:
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("norml: error:") and words in err and err.count("\n") == 1, (argv, err)
+    (run / "metrics.jsonl").write_text('{"iteration": 1}\nnot json\n{"iteration": 3}\n')
+    assert main(["figures", str(run), "--out", str(tmp_path / "o")]) == 2
+    assert "metrics.jsonl line 2" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path):
+    train(small("maml"), tmp_path / "maml")
+    out = tmp_path / "figs"
+    result = make_figures([runs / "norml", tmp_path / "maml"], out)
+    data = load(out, "rollout_counts_point-shaped")
+    assert data["rollout_counts"] == [1, 2, 5, 10, 25, 50]
+    assert set(data["algorithms"]) == {"norml", "maml"}
+    for d in data["algorithms"].values():
+        assert len(d["post_mean"]) == 6 and all(v is not None for v in d["post_mean"])
+    assert data["algorithms"]["maml"]["ci_over"] == "tasks x episodes of the one seed"
+    assert "trajectories_point-shaped" in result["figures"]  # norml alone: the row without offset is missing
+    assert "no maml-laf run with checkpoints" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
+    tiny = dict(iterations=2, num_tasks=2, rollouts_per_task=2, horizon=20, eval_every=0, eval_tasks=2, checkpoint_every=0)
+    for algo in ("norml", "dr"):
+        train(resolve_config("halfcheetah-motor", algo, overrides=tiny), tmp_path / "runs" / algo)
+    out = tmp_path / "figs"
+    result = make_figures([tmp_path / "runs"], out, rollout_counts=(1,))
+    assert {"learning_curves_halfcheetah-motor", "pitch_halfcheetah-motor"} <= set(result["figures"])
+    data = load(out, "pitch_halfcheetah-motor")
+    assert set(data["algorithms"]) == {"norml", "dr"}
+    for d in data["algorithms"].values():
+        pitch = np.asarray(d["pitch"])
+        assert 0 < len(pitch) <= 2 * 2 * 20  # valid steps of eval_tasks x rollouts x horizon
+        assert d["mean"] == pytest.approx(pitch.mean()) and sum(d["histogram"]) == len(pitch)
+    # the learning curve falls back to the training post_return: these runs never evaluated
+    assert not load(out, "learning_curves_halfcheetah-motor")["algorithms"]["norml"]["held_out"]
