@@ -86,6 +86,12 @@ class TrainConfig:
     eval_tasks: int = _doc("held-out tasks per evaluation (K rollouts each, to adapt and to score)", default=20)
     checkpoint_every: int = _doc("checkpoint every N iterations (0 = only at the end)", default=100)
     keep_checkpoints: int = _doc("newest checkpoints kept (0 = all)", default=3)
+    # logging
+    tensorboard: bool = _doc("write TensorBoard event files to RUN_DIR/tensorboard", default=True)
+    wandb_project: str = _doc("log to this Weights & Biases project (empty = off; needs wandb)", default="")
+    profile_every: int = _doc(
+        "every N iterations, time sampling / adaptation / outer update by running them separately (0 = off)", default=0
+    )
     # execution
     iterations_per_call: int = _doc("iterations per compiled call (logging granularity)", default=10)
 
@@ -216,7 +222,7 @@ def validate(config: TrainConfig) -> TrainConfig:
     for name in ("iterations", "num_tasks", "rollouts_per_task", "horizon", "ppo_epochs", "ppo_minibatches", "iterations_per_call"):
         need(getattr(config, name) >= 1, f"{name} must be >= 1, got {getattr(config, name)}")
     need(config.seed >= 0, f"seed must be >= 0, got {config.seed}")
-    for name in ("eval_every", "checkpoint_every", "keep_checkpoints"):
+    for name in ("eval_every", "checkpoint_every", "keep_checkpoints", "profile_every"):
         need(getattr(config, name) >= 0, f"{name} must be >= 0, got {getattr(config, name)}")
     need(config.eval_tasks >= 1, f"eval_tasks must be >= 1, got {config.eval_tasks}")
     need(config.sim_threads >= 0, f"sim_threads must be >= 0 (0 = all cores), got {config.sim_threads}")

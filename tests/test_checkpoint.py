@@ -12,7 +12,7 @@ from norml.evaluation import mean_and_half_width
 from norml.presets import resolve_config
 from norml.training import checkpoint, train
 
-TIMING = {"wall_time"}
+from norml.training.loggers import is_timing_key
 
 
 def small(**overrides):
@@ -23,7 +23,7 @@ def small(**overrides):
 
 
 def rows(run_dir):
-    return [{k: v for k, v in json.loads(l).items() if k not in TIMING} for l in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
 class Crash(Exception):

@@ -133,8 +133,10 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
         kills += 1
         assert checkpoint.latest_dir(out).is_dir()  # a current, complete checkpoint after every kill
     assert kills == 6
-    rows = [{k: v for k, v in json.loads(l).items() if k != "wall_time"} for l in metrics.read_text().splitlines()]
-    assert rows == [{k: v for k, v in m.items() if k != "wall_time"} for m in reference.metrics]
+    from norml.training.loggers import is_timing_key
+
+    rows = [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in metrics.read_text().splitlines()]
+    assert rows == [{k: v for k, v in m.items() if not is_timing_key(k)} for m in reference.metrics]
     state, _ = checkpoint.load(checkpoint.latest_dir(out))
     for a, b in zip(jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(reference.state.params)):
         np.testing.assert_array_equal(a, b)

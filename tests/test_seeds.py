@@ -8,6 +8,7 @@ import pytest
 from norml.cli import main, parse_seeds, CliError
 from norml.presets import resolve_config
 from norml.training import checkpoint
+from norml.training.loggers import is_timing_key
 from norml.training.train import train, train_seeds
 
 
@@ -41,7 +42,7 @@ def test_cli_seeds_and_resume_together(tmp_path, capsys):
             "--rollouts-per-task", "3", "--checkpoint-every", "4", "--eval-every", "0", "--out", str(out), "--quiet"]
     assert main(args) == 0
     full = {s: (out / f"seed_{s}" / "metrics.jsonl").read_text() for s in (1, 2)}
-    strip = lambda text: [{k: v for k, v in json.loads(l).items() if k != "wall_time"} for l in text.splitlines()]
+    strip = lambda text: [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in text.splitlines()]
     for s in (1, 2):  # both seeds died after their checkpoint at 4
         d = out / f"seed_{s}" / "checkpoints"
         (d / "latest").write_text("step_000004")

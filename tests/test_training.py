@@ -5,12 +5,10 @@ import pytest
 
 from norml.presets import resolve_config
 from norml.training import train
-
-TIMING_KEYS = {"wall_time"}
-
+from norml.training.loggers import is_timing_key
 
 def strip_timing(metrics):
-    return [{k: v for k, v in m.items() if k not in TIMING_KEYS} for m in metrics]
+    return [{k: v for k, v in m.items() if not is_timing_key(k)} for m in metrics]
 
 
 def test_norml_learns_point_shaped_within_a_few_dozen_iterations():
@@ -34,6 +32,40 @@ def test_same_seed_gives_identical_metrics_and_chunking_does_not_matter():
     assert strip_timing(a.metrics) == strip_timing(b.metrics)
     c = train(small(seed=1))
     assert [m["post_return"] for m in c.metrics] != [m["post_return"] for m in a.metrics]
+
+
+def read_events(run_dir):
+    """Scalars of the TensorBoard event files, parsed from their TFRecord framing."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    scalars = {}
+    for path in sorted((run_dir / "tensorboard").glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):
+            (length,) = struct.unpack("<Q", data[offset : offset + 8])
+            event = event_pb2.Event.FromString(data[offset + 12 : offset + 12 + length])
+            offset += 12 + length + 4
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return scalars
+
+
+def test_tensorboard_events_and_timing_breakdown(tmp_path):
+    result = train(small(iterations=6, eval_every=3, eval_tasks=2, profile_every=3), tmp_path / "run")
+    scalars = read_events(tmp_path / "run")
+    post = [v for _, v in sorted(scalars["returns/train_post_adaptation"])]
+    np.testing.assert_allclose(post, [m["post_return"] for m in result.metrics], rtol=1e-6)
+    assert [s for s, _ in sorted(scalars["returns/heldout_post_adaptation"])] == [3, 6]
+    for tag in ("loss/outer", "parameters/offset_norm", "timing/sampling_seconds", "timing/outer_update_seconds",
+                "speed/env_steps_per_second", "parameters/inner_lr_norm"):
+        assert tag in scalars, tag
+    profiled = [m for m in result.metrics if "time_sampling" in m]
+    assert [m["iteration"] for m in profiled] == [3, 6]
+    assert all(m["time_sampling"] > 0 and m["time_adaptation"] > 0 and m["time_outer_update"] > 0 for m in profiled)
+    assert all(m["time_per_iteration"] > 0 for m in result.metrics)
 
 
 def test_metrics_rows_hold_the_documented_fields():

@@ -26,6 +26,8 @@ from norml.config import TrainConfig
 from norml.evaluation import mean_and_half_width
 from norml.learner import MetaLearner, TrainState
 from norml.training import checkpoint
+from norml.training.loggers import make_loggers
+from norml.training.profile import make_profiler
 
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
@@ -135,7 +137,7 @@ EVAL_SEED = 1_000_003  # evaluation draws its own randomness: it never shifts tr
 def _boundaries(config: TrainConfig, done: int) -> int:
     """The end of the next chunk: chunks stop at every evaluation and checkpoint iteration."""
     end = min(done + config.iterations_per_call, config.iterations)
-    for every in (config.eval_every, config.checkpoint_every):
+    for every in (config.eval_every, config.checkpoint_every, config.profile_every):
         if every > 0:
             end = min(end, (done // every + 1) * every)
     return end
@@ -179,20 +181,27 @@ def iterate_training(
     seeds_axis = num_seeds is not None
     runner = make_chunk_runner(learner, state, seeds_axis)
     evaluate = make_evaluator(learner, seeds_axis) if config.eval_every > 0 else None
+    profile = make_profiler(learner) if config.profile_every > 0 else None
     done = int(state.iteration[0] if seeds_axis else state.iteration)
     while done < config.iterations:
         end = _boundaries(config, done)
         start = time.perf_counter()
         state, buffers = runner(state, end - done)
         host = jax.device_get(buffers)
+        per_iteration = (time.perf_counter() - start) / (end - done)
         runs = []
         for seed_index in range(num_seeds or 1):
             pick = (lambda v, i: v[i, seed_index]) if seeds_axis else (lambda v, i: v[i])
             rows = [{k: pick(v, i).item() for k, v in host.items()} for i in range(end - done)]
             for i, row in enumerate(rows):
                 row["iteration"] = done + i + 1
+                row["time_per_iteration"] = per_iteration
             runs.append(rows)
         done = end
+        if profile is not None and done % config.profile_every == 0:
+            timing = profile(jax.tree_util.tree_map(lambda a: a[0], state) if seeds_axis else state)
+            for rows in runs:
+                rows[-1].update(timing)
         if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
             for rows, result in zip(runs, evaluate(state)):
                 rows[-1].update(result)  # the held-out returns of the parameters after `done` iterations
@@ -222,10 +231,12 @@ class _RunLog:
         self.env_steps = kept[-1]["env_steps"] if kept else 0
         self.wall_offset = kept[-1]["wall_time"] if kept else 0.0
         self.file = open(out / "metrics.jsonl", "a" if append else "w") if out is not None else None
+        self.loggers = make_loggers(out, config)
 
     def write(self, rows: list[dict], elapsed: float) -> None:
         for row in rows:
             del row["parameters_finite"]
+            row["env_steps_per_second"] = round(int(row["env_steps"]) / max(row["time_per_iteration"], 1e-12))
             self.env_steps += int(row["env_steps"])
             row["env_steps"] = self.env_steps
             row["wall_time"] = round(self.wall_offset + elapsed, 4)
@@ -234,6 +245,8 @@ class _RunLog:
             self.metrics.append(ordered)
             if self.file is not None:
                 self.file.write(json.dumps(ordered) + "\n")
+            for logger in self.loggers:
+                logger.log(ordered)
         if self.file is not None:
             self.file.flush()
 
@@ -245,6 +258,8 @@ class _RunLog:
     def close(self) -> None:
         if self.file is not None:
             self.file.close()
+        for logger in self.loggers:
+            logger.close()
 
 
 def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) -> tuple[TrainState | None, list[dict]]:
