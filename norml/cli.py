@@ -24,6 +24,31 @@ class _Parser(argparse.ArgumentParser):
         raise CliError(message)
 
 
+def _experiments():
+    from norml.experiments import EXPERIMENTS
+
+    return EXPERIMENTS
+
+
+def _experiment(args) -> int:
+    from norml.experiments import ExperimentError, run_experiment
+    from norml.figures import FiguresError
+    from norml.training.checkpoint import CheckpointError
+    from norml.training.train import NonFiniteError, RunDirError
+
+    if args.iterations is not None and args.iterations < 1:
+        raise CliError(f"--iterations must be >= 1, got {args.iterations}")
+    try:
+        result = run_experiment(args.name, args.out, args.iterations)
+    except (ExperimentError, FiguresError, CheckpointError, RunDirError, ConfigError) as exc:
+        raise CliError(str(exc)) from None
+    except NonFiniteError as exc:
+        print(f"norml: error: {exc}", file=sys.stderr)
+        return EXIT_NONFINITE
+    print(f"experiment {result['experiment']}: runs and figures in {result['out']} (figures/report.md)")
+    return 0
+
+
 def _env_names() -> tuple[str, ...]:
     from norml.envs import ENV_NAMES
 
@@ -94,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     from norml.cli_deploy import add_parsers as add_deploy_parsers  # adapt, rollout
 
     add_deploy_parsers(sub)
+    exp = sub.add_parser("experiment", help="run everything one paper figure needs, then draw it (resumable)",
+                         description="Experiments: " + "; ".join(f"{e.name} = {e.figure}" for e in _experiments().values()))
+    exp.add_argument("name", metavar="NAME", help="one of: " + ", ".join(_experiments()))
+    exp.add_argument("--out", help="experiment directory (default: experiments/NAME)")
+    exp.add_argument("--iterations", type=int, help="override the presets' iterations (e.g. for a quick look)")
+
     from norml.cli_figures import add_parsers as add_figures_parsers  # figures
 
     add_figures_parsers(sub)
@@ -274,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
             return _presets()
         if args.command == "eval":
             return _eval(args)
+        if args.command == "experiment":
+            return _experiment(args)
         if args.command == "sweep":
             from norml.sweep import run_sweep
 
