@@ -95,7 +95,11 @@ def make_chunk_runner(learner: MetaLearner, state: TrainState, seeds_axis: bool 
 
         return jax.lax.fori_loop(0, n, body, (state, buffers))
 
-    return jax.jit(run, compiler_options=COMPILER_OPTIONS if jax.default_backend() == "cpu" else None)
+    return jax.jit(run, compiler_options=_compiler_options())
+
+
+def _compiler_options() -> dict | None:
+    return COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
 
 def prepare_run_dir(out_dir: str | Path, force: bool) -> Path:
@@ -150,7 +154,7 @@ def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[
     """
     tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
     run = lambda params, key: learner.evaluate(params, tasks, key)
-    run = jax.jit(jax.vmap(run, in_axes=(0, None)) if seeds_axis else run)
+    run = jax.jit(jax.vmap(run, in_axes=(0, None)) if seeds_axis else run, compiler_options=_compiler_options())
 
     def evaluate(state: TrainState) -> list[dict]:
         iteration = int(state.iteration[0] if seeds_axis else state.iteration)
