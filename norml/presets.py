@@ -49,8 +49,9 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("point-sparse", "maml-laf"): dict(**_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
     ("point-sparse", "norml"): dict(**_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
     ("point-sparse", "dr"): dict(**_DR, outer_lr=2e-3, log_std_init=-1.0),
-    # the table's DR values; the shipped DR checkpoint used outer_lr=3.1e-3, log_std_init=-1.02
-    ("cartpole-sensor", "dr"): dict(**_DR, outer_lr=2e-4, log_std_init=-4.0),
+    # the shipped DR checkpoint's values (beta 3.1e-3, log-std -1.02), not the table's (2e-4, -4.0):
+    # over 1000 iterations (seed 0) the table's values stay at post_return ~44, these reach ~498
+    ("cartpole-sensor", "dr"): dict(**_DR, outer_lr=3.1e-3, log_std_init=-1.02),
     ("cartpole-sensor", "maml"): dict(**_inner(1e-2, "per_parameter"), **_RATIO, outer_lr=1e-2, log_std_init=-0.5),
     ("cartpole-sensor", "maml-offset"): dict(**_inner(0.1, "per_parameter"), **_RATIO, outer_lr=4e-4, log_std_init=-3.5),
     ("cartpole-sensor", "maml-laf"): dict(**_inner(1e-5, "per_parameter"), outer_lr=3e-3, log_std_init=-0.5),
