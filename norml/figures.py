@@ -31,6 +31,7 @@ import numpy as np
 from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, apply_overrides, validate
 from norml.evaluation import mean_and_half_width
+from norml.fsutil import writable_dir_problem
 
 DEFAULT_ROLLOUT_COUNTS = (1, 2, 5, 10, 25, 50)
 ADVANTAGE_ANGLES = 360  # omega = 0, 1, ..., 359 degrees
@@ -585,15 +586,9 @@ def _write_json(out: Path, name: str, data: dict) -> str:
 
 def prepare_out(out: str | Path) -> Path:
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FiguresError(f"--out {str(out)!r} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise FiguresError(f"cannot write to --out {str(out)!r}: {exc.strerror}") from None
+    problem = writable_dir_problem(out, "--out")
+    if problem:
+        raise FiguresError(problem)
     return out
 
 

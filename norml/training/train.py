@@ -24,6 +24,7 @@ import numpy as np
 import norml
 from norml.config import TrainConfig
 from norml.evaluation import mean_and_half_width
+from norml.fsutil import writable_dir_problem
 from norml.learner import MetaLearner, TrainState
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
@@ -104,17 +105,11 @@ def _compiler_options() -> dict | None:
 
 def prepare_run_dir(out_dir: str | Path, force: bool) -> Path:
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise RunDirError(f"output path {str(out)!r} exists and is not a directory")
     if out.is_dir() and (out / "config.json").exists() and not force:
         raise RunDirError(f"run directory {str(out)!r} already holds a run; choose another --out or pass --force")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise RunDirError(f"cannot write to output directory {str(out)!r}: {exc.strerror}") from None
+    problem = writable_dir_problem(out, "output directory")
+    if problem:
+        raise RunDirError(problem)
     return out
 
 
