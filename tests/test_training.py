@@ -79,7 +79,12 @@ def test_metrics_rows_hold_the_documented_fields():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["maml", "maml-offset", "maml-laf", "dr"])
-def test_reward_based_and_ablation_presets_improve_point_shaped(algo):
-    result = train(resolve_config("point-shaped", algo, overrides={"iterations": 150}))
+def test_reward_based_and_ablation_presets_learn_on_point_shaped(algo):
+    result = train(resolve_config("point-shaped", algo, overrides={"iterations": 150, "eval_every": 0}))
+    pre = np.array([m["pre_return"] for m in result.metrics])
     post = np.array([m["post_return"] for m in result.metrics])
-    assert post[-20:].mean() > post[:20].mean() + 1.0
+    if algo == "dr":  # no adaptation: the one robust policy itself must improve
+        assert post[-20:].mean() > post[:20].mean() + 1.0
+    else:  # the adapted policies clearly beat the meta-policy they were adapted from
+        assert post[-20:].mean() > pre[-20:].mean() + 1.0
+    assert np.all(np.isfinite(post))
