@@ -284,7 +284,8 @@ def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) 
 def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, seed: int | None) -> NonFiniteError:
     good = checkpoint.available(out) if out is not None else []
     where = f"; the last good checkpoint is step {good[-1]}" if good else ""
-    hint = f" (resume with: norml train --resume {out} --outer-lr SMALLER)" if good else ""
+    resume_dir = out.parent if seed is not None and out is not None else out  # seeds resume together
+    hint = f" (resume with: norml train --resume {resume_dir} --outer-lr SMALLER)" if good else ""
     which = f" (seed {seed})" if seed is not None else ""
     return NonFiniteError(f"non-finite value in {bad[1]} at iteration {iteration}{which}: training stopped{where}{hint}")
 
