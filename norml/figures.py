@@ -229,6 +229,16 @@ def _has_checkpoint(run: Run) -> bool:
 
 
 # ---------------------------------------------------------------------------------- data
+def _first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...]) -> dict[str, Run]:
+    """algo -> its first run (the lowest seed) that has a checkpoint, for the algos that have one."""
+    chosen = {}
+    for algo in algos:
+        with_checkpoint = [r for r in groups.get(algo, []) if _has_checkpoint(r)]
+        if with_checkpoint:
+            chosen[algo] = with_checkpoint[0]
+    return chosen
+
+
 def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
     """Per algorithm: the mean and 95 % CI over seeds of eval_post_return at every iteration all
     its seeds evaluated (or of the training post_return where a seed has no evaluation rows)."""
@@ -680,11 +690,7 @@ def make_figures(
     for env in envs:
         if env not in POINT_ENVS:
             continue
-        chosen = []
-        for algo in ("norml", "maml-laf"):
-            with_checkpoint = [r for r in by_env[env].get(algo, []) if _has_checkpoint(r)]
-            if with_checkpoint:
-                chosen.append(with_checkpoint[0])
+        chosen = list(_first_with_checkpoint(by_env[env], ("norml", "maml-laf")).values())
         if not chosen:
             continue
         any_trajectories = True
@@ -715,11 +721,7 @@ def make_figures(
     for env in envs:
         if env not in PITCH_ENVS:
             continue
-        chosen = {}
-        for algo in ("norml", "dr"):
-            with_checkpoint = [r for r in by_env[env].get(algo, []) if _has_checkpoint(r)]
-            if with_checkpoint:
-                chosen[algo] = with_checkpoint[0]
+        chosen = _first_with_checkpoint(by_env[env], ("norml", "dr"))
         if not chosen:
             continue
         any_pitch = True
