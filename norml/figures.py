@@ -229,6 +229,12 @@ def _has_checkpoint(run: Run) -> bool:
 
 
 # ---------------------------------------------------------------------------------- data
+def _skip(skipped: list[str], report: list[str], figure: str, reason: str) -> None:
+    """Record a figure the runs cannot support, in the summary and in report.md."""
+    skipped.append(f"{figure}: {reason}")
+    report += [f"- skipped: {reason}", ""]
+
+
 def _first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...]) -> dict[str, Run]:
     """algo -> its first run (the lowest seed) that has a checkpoint, for the algos that have one."""
     chosen = {}
@@ -681,8 +687,7 @@ def make_figures(
                               + [_fmt(c["argmax_deg"], 0), _fmt(c["min"]), _fmt(c["max"])] for c in d["checkpoints"]])
             report.append("")
     if not any_advantage:
-        skipped.append("advantage: no point-agent runs with a learned advantage (norml, maml-laf)")
-        report += ["- skipped: no point-agent runs with a learned advantage (norml, maml-laf)", ""]
+        _skip(skipped, report, "advantage", "no point-agent runs with a learned advantage (norml, maml-laf)")
 
     # ---- trajectories
     report += ["## Trajectories with and without the offset (Fig. 4)", ""]
@@ -712,8 +717,7 @@ def make_figures(
         report += _table(["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows)
         report.append("")
     if not any_trajectories:
-        skipped.append("trajectories: no point-agent norml or maml-laf runs with checkpoints")
-        report += ["- skipped: no point-agent norml or maml-laf runs with checkpoints", ""]
+        _skip(skipped, report, "trajectories", "no point-agent norml or maml-laf runs with checkpoints")
 
     # ---- cheetah pitch
     report += ["## Half cheetah body pitch, fine-tuned NoRML vs DR (Fig. 6b)", ""]
@@ -745,8 +749,7 @@ def make_figures(
                            _fmt(d["mean_return"])] for d in per_algo.values()])
         report.append("")
     if not any_pitch:
-        skipped.append("pitch: no half-cheetah norml or dr runs with checkpoints")
-        report += ["- skipped: no half-cheetah norml or dr runs with checkpoints", ""]
+        _skip(skipped, report, "pitch", "no half-cheetah norml or dr runs with checkpoints")
 
     # ---- rollout counts
     report += ["## Post-update return against adaptation rollouts, NoRML vs MAML (Fig. 7)", ""]
@@ -773,8 +776,7 @@ def make_figures(
                               zip(data["rollout_counts"], d["pre_mean"], d["post_mean"], d["post_ci95"])])
             report.append("")
     if not any_counts:
-        skipped.append("rollout_counts: no norml or maml runs with checkpoints")
-        report += ["- skipped: no norml or maml runs with checkpoints", ""]
+        _skip(skipped, report, "rollout_counts", "no norml or maml runs with checkpoints")
 
     if skipped:
         report += ["## Skipped", ""] + [f"- {line}" for line in skipped] + [""]

@@ -145,7 +145,7 @@ class MetaLearner:
         if advantage_params is None:
             advantages = reward_advantages
         else:
-            advantages = jnp.where(valid, self.advantage_net(advantage_params, x, actions, x_next), 0.0)
+            advantages = self._masked_advantage(advantage_params, x, actions, x_next, valid)
         return inner_surrogate(log_probs, advantages, valid, self.config.inner_surrogate)
 
     def _inner_step(
@@ -171,7 +171,10 @@ class MetaLearner:
         """A_psi(s, a, s') for every transition [..., H], as the inner step sees it (for analysis)."""
         x = self.env.normalize_observation(transitions.observations)
         x_next = self.env.normalize_observation(transitions.next_observations)
-        return jnp.where(transitions.valid, self.advantage_net(params["advantage"], x, transitions.actions, x_next), 0.0)
+        return self._masked_advantage(params["advantage"], x, transitions.actions, x_next, transitions.valid)
+
+    def _masked_advantage(self, psi: Params, x, actions, x_next, valid) -> jax.Array:
+        return jnp.where(valid, self.advantage_net(psi, x, actions, x_next), 0.0)
 
     def adapt_without_rewards(self, params: Params, transitions: Transitions, with_offset: bool = True) -> Params:
         """NoRML's inner step for one task: sees (s, a, s') only; rewards cannot reach it."""
