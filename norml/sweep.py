@@ -118,13 +118,28 @@ def mask_url(url: str) -> str:
     return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
 
 
+def _open_database(optuna, url: str, attempts: int = 8):
+    """RDBStorage, retried while another worker is creating the schema of a fresh database
+    (the loser of that race gets a unique-key violation from the server)."""
+    for attempt in range(attempts):
+        try:
+            return optuna.storages.RDBStorage(url)
+        except ImportError:
+            raise
+        except Exception as exc:
+            racing = "duplicate key" in str(exc) or "already exists" in str(exc)
+            if not racing or attempt == attempts - 1:
+                raise
+            time.sleep(0.5 * (attempt + 1))
+
+
 def open_storage(storage: str | None, out_dir: Path):
     """An Optuna storage: a journal file (default DIR/study.journal, or a path) or a database URL."""
     optuna = import_optuna()
     shown = mask_url(storage) if storage else str(out_dir / JOURNAL_NAME)
     try:
         if storage is not None and "://" in storage:
-            return optuna.storages.RDBStorage(storage)
+            return _open_database(optuna, storage)
         path = Path(storage) if storage else out_dir / JOURNAL_NAME
         path.parent.mkdir(parents=True, exist_ok=True)
         from optuna.storages.journal import JournalFileBackend
@@ -133,7 +148,9 @@ def open_storage(storage: str | None, out_dir: Path):
     except Exception as exc:  # a driver missing, a server not reachable, a file not writable
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         if isinstance(exc, ImportError):
-            first += " (install the database driver, e.g. pip install psycopg2-binary for PostgreSQL)"
+            # SQLAlchemy >= 2.1 maps postgresql:// to psycopg 3; postgresql+psycopg2:// picks psycopg2
+            first += (" (install the database driver: pip install 'norml[postgres]' (psycopg 3) for"
+                      " postgresql://, or psycopg2-binary with postgresql+psycopg2://)")
         raise SweepError(f"cannot open storage {shown!r}: {first}") from None
 
 
