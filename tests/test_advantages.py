@@ -66,3 +66,20 @@ def test_normalized_advantages_have_zero_mean_unit_std_on_valid_steps():
     np.testing.assert_allclose(out[v].mean(), 0.0, atol=1e-5)
     np.testing.assert_allclose(out[v].std(), 1.0, atol=1e-4)
     np.testing.assert_array_equal(out[~v], 0.0)
+
+
+def test_singular_gram_retries_a_larger_ridge_instead_of_returning_nan():
+    # a duplicated feature column makes the float32 Gram matrix singular at ridge 1e-6: the plain
+    # solve is NaN (what ended a vmapped cartpole MAML run at iteration 26); the fit must retry
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(4, 50, 1)).astype(np.float32)
+    features = jnp.asarray(np.concatenate([x, x, np.full_like(x, 100.0)], axis=-1))
+    target = jnp.asarray(2.0 * x[..., 0] + 1.0)
+    valid = jnp.ones((4, 50), bool)
+    phi = features.reshape(-1, 3)
+    plain = jnp.linalg.solve(phi.T @ phi + 1e-6 * jnp.eye(3), phi.T @ target.reshape(-1))
+    assert not np.all(np.isfinite(plain))
+    fit = fit_linear_baseline(features, target, valid, ridge=1e-6)
+    np.testing.assert_allclose(fit, target, atol=1e-4)  # the target is in the features' span
+    # nothing solvable at any retried ridge: no baseline at all, never NaN
+    assert np.all(np.asarray(fit_linear_baseline(features, target, valid, ridge=0.0)) == 0.0)

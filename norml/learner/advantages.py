@@ -31,6 +31,9 @@ def baseline_features(x: jax.Array, horizon: int) -> jax.Array:
     return jnp.concatenate([x, x**2, x**3, t, t**2, t**3, jnp.ones_like(t)], axis=-1)
 
 
+RIDGE_RETRY_FACTORS = (1e1, 1e2, 1e3, 1e4)
+
+
 def fit_linear_baseline(
     features: jax.Array, targets: jax.Array, valid: jax.Array, ridge: float, whiten_targets: bool = False
 ) -> jax.Array:
@@ -48,8 +51,18 @@ def fit_linear_baseline(
     phi = features.reshape(-1, features.shape[-1])
     y = targets.reshape(-1)
     wf = w.reshape(-1)
-    gram = (phi * wf[:, None]).T @ phi + ridge * jnp.eye(phi.shape[-1], dtype=phi.dtype)
-    coef = jnp.linalg.solve(gram, (phi * wf[:, None]).T @ y)
+    gram = (phi * wf[:, None]).T @ phi
+    rhs = (phi * wf[:, None]).T @ y
+    eye = jnp.eye(phi.shape[-1], dtype=phi.dtype)
+    coef = jnp.linalg.solve(gram + ridge * eye, rhs)
+    # In float32 a near-singular Gram matrix (condition ~1e9, e.g. cartpole batches whose episodes
+    # all last the full horizon) makes the solve inf/NaN. As the reference's baseline does, retry
+    # with the ridge x10, x100, ... and take the first finite fit; with none, no baseline (zeros).
+    factors = jnp.asarray(RIDGE_RETRY_FACTORS, dtype=phi.dtype)[:, None, None]
+    retries = jnp.linalg.solve(gram + ridge * factors * eye, rhs)
+    finite = jnp.all(jnp.isfinite(retries), axis=-1)
+    fallback = jnp.where(jnp.any(finite), retries[jnp.argmax(finite)], jnp.zeros_like(coef))
+    coef = jnp.where(jnp.all(jnp.isfinite(coef)), coef, fallback)
     prediction = (features @ coef) * w
     if whiten_targets:
         prediction = (prediction * std + mean) * w
