@@ -10,6 +10,7 @@ from norml.learner.advantages import (
     fit_linear_baseline,
     normalize_advantages,
     reward_advantages,
+    solve_spd,
 )
 
 
@@ -68,18 +69,29 @@ def test_normalized_advantages_have_zero_mean_unit_std_on_valid_steps():
     np.testing.assert_array_equal(out[~v], 0.0)
 
 
+
+def test_spd_solve_matches_numpy_in_float64():
+    rng = np.random.default_rng(1)
+    with jax.enable_x64(True):
+        for n in (1, 3, 16, 46):  # 46: the cheetah's 14 observations x 3 + 4 features
+            m = rng.normal(size=(n, n))
+            a, b = m @ m.T + 0.1 * np.eye(n), rng.normal(size=n)
+            np.testing.assert_allclose(jax.jit(solve_spd)(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), rtol=1e-9, atol=1e-10)
+
+
 def test_singular_gram_retries_a_larger_ridge_instead_of_returning_nan():
-    # a duplicated feature column makes the float32 Gram matrix singular at ridge 1e-6: the plain
-    # solve is NaN (what ended a vmapped cartpole MAML run at iteration 26); the fit must retry
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(4, 50, 1)).astype(np.float32)
-    features = jnp.asarray(np.concatenate([x, x, np.full_like(x, 100.0)], axis=-1))
+    # two identical feature columns of +-10 over 100 steps: the float32 Gram matrix is exactly
+    # [[1e4, 1e4], [1e4, 1e4]], and at ridge 1e-6..1e-4 the Cholesky pivot rounds to 0 (NaN), as
+    # happened to a vmapped cartpole MAML run at iteration 26; the fit must retry a larger ridge
+    x = np.where(np.arange(100) % 2 == 0, 10.0, -10.0).astype(np.float32).reshape(4, 25, 1)
+    features = jnp.asarray(np.concatenate([x, x, np.ones_like(x)], axis=-1))
     target = jnp.asarray(2.0 * x[..., 0] + 1.0)
-    valid = jnp.ones((4, 50), bool)
+    valid = jnp.ones((4, 25), bool)
     phi = features.reshape(-1, 3)
-    plain = jnp.linalg.solve(phi.T @ phi + 1e-6 * jnp.eye(3), phi.T @ target.reshape(-1))
-    assert not np.all(np.isfinite(plain))
+    plain = solve_spd(phi.T @ phi + 1e-6 * jnp.eye(3), phi.T @ target.reshape(-1))
+    assert not np.any(np.isfinite(plain))
     fit = fit_linear_baseline(features, target, valid, ridge=1e-6)
     np.testing.assert_allclose(fit, target, atol=1e-4)  # the target is in the features' span
-    # nothing solvable at any retried ridge: no baseline at all, never NaN
-    assert np.all(np.asarray(fit_linear_baseline(features, target, valid, ridge=0.0)) == 0.0)
+    # a zero feature column at ridge 0: no retry can solve it; no baseline at all, never NaN
+    zero = jnp.asarray(np.concatenate([x, np.zeros_like(x)], axis=-1))
+    assert np.all(np.asarray(fit_linear_baseline(zero, target, valid, ridge=0.0)) == 0.0)

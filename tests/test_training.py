@@ -88,3 +88,20 @@ def test_reward_based_and_ablation_presets_learn_on_point_shaped(algo):
     else:  # the adapted policies clearly beat the meta-policy they were adapted from
         assert post[-20:].mean() > pre[-20:].mean() + 1.0
     assert np.all(np.isfinite(post))
+
+
+@pytest.mark.parametrize("env, algo", [("cartpole-sensor", "maml"), ("halfcheetah-motor", "maml-offset"), ("point-shaped", "norml")])
+def test_training_program_calls_no_lapack_kernel(env, algo):
+    # jaxlib >= 0.10's batched LAPACK kernels (jnp.linalg.solve) wait on XLA's CPU thread pool
+    # from inside it: a vmapped cartpole/cheetah training hung forever on 2 cores. The baseline
+    # solves in plain JAX ops, so the lowered program has no LAPACK custom call.
+    import jax
+
+    from norml.learner import MetaLearner
+    from norml.training.train import make_chunk_runner
+
+    config = resolve_config(env, algo, overrides={"num_tasks": 2, "rollouts_per_task": 2, "horizon": 5})
+    learner = MetaLearner.from_config(config)
+    state = jax.vmap(learner.init)(jax.numpy.stack([jax.random.key(0), jax.random.key(1)]))
+    text = make_chunk_runner(learner, state, seeds_axis=True).lower(state, 1).as_text()
+    assert "func.func" in text and "lapack" not in text.lower()

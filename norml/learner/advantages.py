@@ -34,6 +34,35 @@ def baseline_features(x: jax.Array, horizon: int) -> jax.Array:
 RIDGE_RETRY_FACTORS = (1e1, 1e2, 1e3, 1e4)
 
 
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """x = a^-1 b for a symmetric positive definite a [n, n], b [n], by Cholesky in plain JAX ops.
+
+    Not jnp.linalg.solve: jaxlib >= 0.10's batched LAPACK kernels wait on sub-tasks in XLA's CPU
+    thread pool from inside that pool, which deadlocked a vmapped training program on 2 cores.
+    A matrix that is not positive definite in float32 gives NaN (the caller retries).
+    """
+    n = a.shape[-1]
+    index = jnp.arange(n)
+
+    def column(j, lower):  # column j of L, from the columns < j (row j of L is zero from j on)
+        row = lower[j]
+        d = jnp.sqrt(a[j, j] - row @ row)
+        below = jnp.where(index > j, (a[:, j] - lower @ row) / d, 0.0)
+        return lower.at[:, j].set(below.at[j].set(d))
+
+    lower = jax.lax.fori_loop(0, n, column, jnp.zeros_like(a))
+
+    def forward(i, y):  # L y = b
+        return y.at[i].set((b[i] - lower[i] @ y) / lower[i, i])
+
+    def backward(k, x):  # L^T x = y, from the last row up
+        i = n - 1 - k
+        return x.at[i].set((y[i] - lower[:, i] @ x) / lower[i, i])
+
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(b))
+    return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
+
+
 def fit_linear_baseline(
     features: jax.Array, targets: jax.Array, valid: jax.Array, ridge: float, whiten_targets: bool = False
 ) -> jax.Array:
@@ -54,15 +83,13 @@ def fit_linear_baseline(
     gram = (phi * wf[:, None]).T @ phi
     rhs = (phi * wf[:, None]).T @ y
     eye = jnp.eye(phi.shape[-1], dtype=phi.dtype)
-    coef = jnp.linalg.solve(gram + ridge * eye, rhs)
     # In float32 a near-singular Gram matrix (condition ~1e9, e.g. cartpole batches whose episodes
     # all last the full horizon) makes the solve inf/NaN. As the reference's baseline does, retry
     # with the ridge x10, x100, ... and take the first finite fit; with none, no baseline (zeros).
-    factors = jnp.asarray(RIDGE_RETRY_FACTORS, dtype=phi.dtype)[:, None, None]
-    retries = jnp.linalg.solve(gram + ridge * factors * eye, rhs)
-    finite = jnp.all(jnp.isfinite(retries), axis=-1)
-    fallback = jnp.where(jnp.any(finite), retries[jnp.argmax(finite)], jnp.zeros_like(coef))
-    coef = jnp.where(jnp.all(jnp.isfinite(coef)), coef, fallback)
+    factors = jnp.asarray((1.0, *RIDGE_RETRY_FACTORS), dtype=phi.dtype)
+    fits = jax.vmap(lambda f: solve_spd(gram + ridge * f * eye, rhs))(factors)
+    finite = jnp.all(jnp.isfinite(fits), axis=-1)
+    coef = jnp.where(jnp.any(finite), fits[jnp.argmax(finite)], jnp.zeros_like(rhs))
     prediction = (features @ coef) * w
     if whiten_targets:
         prediction = (prediction * std + mean) * w
