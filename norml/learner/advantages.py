@@ -31,7 +31,7 @@ def baseline_features(x: jax.Array, horizon: int) -> jax.Array:
     return jnp.concatenate([x, x**2, x**3, t, t**2, t**3, jnp.ones_like(t)], axis=-1)
 
 
-RIDGE_RETRY_FACTORS = (1e1, 1e2, 1e3, 1e4)
+RIDGE_FACTORS = (1.0, 1e1, 1e2, 1e3, 1e4)  # the ridge, then its retries
 
 
 def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -86,7 +86,7 @@ def fit_linear_baseline(
     # In float32 a near-singular Gram matrix (condition ~1e9, e.g. cartpole batches whose episodes
     # all last the full horizon) makes the solve inf/NaN. As the reference's baseline does, retry
     # with the ridge x10, x100, ... and take the first finite fit; with none, no baseline (zeros).
-    factors = jnp.asarray((1.0, *RIDGE_RETRY_FACTORS), dtype=phi.dtype)
+    factors = jnp.asarray(RIDGE_FACTORS, dtype=phi.dtype)
     fits = jax.vmap(lambda f: solve_spd(gram + ridge * f * eye, rhs))(factors)
     finite = jnp.all(jnp.isfinite(fits), axis=-1)
     coef = jnp.where(jnp.any(finite), fits[jnp.argmax(finite)], jnp.zeros_like(rhs))
