@@ -69,7 +69,6 @@ def test_normalized_advantages_have_zero_mean_unit_std_on_valid_steps():
     np.testing.assert_array_equal(out[~v], 0.0)
 
 
-
 def test_spd_solve_matches_numpy_in_float64():
     rng = np.random.default_rng(1)
     with jax.enable_x64(True):
