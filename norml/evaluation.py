@@ -1,24 +1,10 @@
-"""Confidence intervals for episode returns."""
+"""`norml eval`: held-out returns of a run's checkpoint with confidence intervals."""
 
 from __future__ import annotations
 
-import math
+from norml.statistics import mean_and_half_width, per_task_mean_and_ci
 
-import numpy as np
-from scipy import stats
-
-
-def mean_and_half_width(values, confidence: float = 0.95) -> tuple[float, float]:
-    """Sample mean and the half-width of its Student-t confidence interval (nan for n < 2)."""
-    x = np.asarray(values, dtype=np.float64).ravel()
-    n = x.size
-    if n == 0:
-        return math.nan, math.nan
-    mean = float(x.mean())
-    if n < 2:
-        return mean, math.nan
-    sem = float(x.std(ddof=1)) / math.sqrt(n)
-    return mean, float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * sem
+__all__ = ["evaluate_run", "mean_and_half_width", "per_task_mean_and_ci"]
 
 
 def evaluate_run(
@@ -35,8 +21,8 @@ def evaluate_run(
 
     For each held-out task, the meta-policy is scored over E episodes; then it is adapted from
     K of its rollouts (each K of `adapt_rollouts`) over `adapt_steps` inner steps and the
-    adapted policy is scored over E episodes. Means and 95 % Student-t half-widths run over all
-    tasks x episodes.
+    adapted policy is scored over E episodes. Means run over tasks x episodes; the 95 % Student-t
+    half-widths over the task means (each task's episodes averaged first: they are correlated).
     """
     from pathlib import Path
 
@@ -59,8 +45,8 @@ def evaluate_run(
     for k in adapt_rollouts:
         run = jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic))
         out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(seed), k)))
-        pre, pre_hw = mean_and_half_width(out["pre_returns"])
-        post, post_hw = mean_and_half_width(out["post_returns"])
+        pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
+        post, post_hw = per_task_mean_and_ci(out["post_returns"])
         rows.append({"adapt_rollouts": k, "pre_return": pre, "pre_return_ci95": pre_hw,
                      "post_return": post, "post_return_ci95": post_hw})
     return {

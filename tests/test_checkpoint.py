@@ -65,6 +65,25 @@ def test_evaluation_rows_hold_means_and_confidence_half_widths(uninterrupted):
         assert -25 < r["eval_post_return"] < 0
 
 
+def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrupted):
+    """Episodes of one task are correlated: the CI runs over the task means of [tasks, episodes]."""
+    from scipy import stats
+
+    from norml.learner import MetaLearner
+    from norml.training.train import EVAL_SEED, make_evaluator
+
+    _, result = uninterrupted
+    learner = MetaLearner.from_config(small())
+    row = make_evaluator(learner)(result.state)[0]
+    key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(result.state.iteration))
+    out = jax.device_get(jax.jit(lambda p, k: learner.evaluate(p, learner.env.heldout_tasks(3), k))(result.state.params, key))
+    for name, returns in (("eval_pre_return", out["pre_returns"]), ("eval_post_return", out["post_returns"])):
+        assert returns.shape == (3, 5)  # [eval_tasks, rollouts_per_task]
+        task_means = np.asarray(returns, np.float64).mean(axis=1)
+        assert row[name] == pytest.approx(task_means.mean(), rel=1e-5)
+        assert row[name + "_ci95"] == pytest.approx(stats.t.ppf(0.975, 2) * task_means.std(ddof=1) / np.sqrt(3), rel=1e-4)
+
+
 def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
     full_dir, _ = uninterrupted
     result = train(small(eval_every=0), tmp_path / "run")

@@ -23,9 +23,9 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
-from norml.evaluation import mean_and_half_width
 from norml.fsutil import writable_dir_problem
 from norml.learner import MetaLearner, TrainState
+from norml.statistics import per_task_mean_and_ci
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
 from norml.training.profile import make_profiler
@@ -157,8 +157,8 @@ def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[
         per_seed = [out] if not seeds_axis else [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
         results = []
         for o in per_seed:
-            pre, pre_hw = mean_and_half_width(o["pre_returns"])
-            post, post_hw = mean_and_half_width(o["post_returns"])
+            pre, pre_hw = per_task_mean_and_ci(o["pre_returns"])  # [tasks, episodes]: CI over task means
+            post, post_hw = per_task_mean_and_ci(o["post_returns"])
             results.append({"eval_pre_return": pre, "eval_pre_return_ci95": pre_hw,
                             "eval_post_return": post, "eval_post_return_ci95": post_hw})
         return results
