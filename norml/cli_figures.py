@@ -8,11 +8,13 @@ def add_parsers(sub) -> None:
         "figures",
         help="draw the paper's figures (PNG, PDF, data as JSON, report.md) from run directories",
         description=(
-            "Draw learning curves (mean and 95 % CI over seeds), the point agent's learned advantage "
-            "in polar form at each checkpoint, rollout trajectories with and without the offset, the "
+            "Draw learning curves (mean and 95 % bootstrap band over seeds), the point agent's learned "
+            "advantage against the action angle at each checkpoint, rollout trajectories with and without the offset, the "
             "half cheetah's pitch distribution and post-update return against adaptation rollouts, "
             "from the runs given. RUN_DIR is a run directory or a folder holding run directories one "
-            "or two levels down; runs are grouped by (env, algo) and their seeds averaged. Figures the "
+            "or two levels down; runs are grouped by (env, algo) and their seeds averaged; "
+            "FIGDIR/summary.json and report.md give each seed's final held-out return with IQM, "
+            "bootstrap CIs, solve fractions and the probability of improvement. Figures the "
             "runs cannot support are skipped, with the reason in FIGDIR/report.md. Train with "
             "keep_checkpoints=0 to draw the advantage at every checkpoint."
         ),
@@ -38,7 +40,7 @@ def run_figures(args) -> int:
         result = make_figures(args.run_dirs, args.out, counts, args.seed, log=print)
     except FiguresError as exc:
         raise CliError(str(exc)) from None
-    print(f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} (see report.md)")
+    print(f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} (see report.md, summary.json)")
     for name, files in result["figures"].items():
         print(f"  {name}: {', '.join(files)}")
     for line in result["skipped"]:

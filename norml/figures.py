@@ -4,15 +4,21 @@ Every figure is computed first as plain data (a dict, written as FIGDIR/NAME.jso
 with matplotlib's Agg backend as FIGDIR/NAME.png and NAME.pdf; FIGDIR/report.md holds the
 numbers behind each figure as tables, and a line for each figure the run set cannot support.
 
-  learning_curves_ENV     held-out post-adaptation return (eval_post_return) against iteration,
-                          mean and 95 % CI over seeds, one line per algorithm (Figs. 3a, 3c, 5b, 6a)
-  advantage_ENV           A_psi(s=(0,0), a=(cos w, sin w), s') with s' from the task phi = 0, in
-                          polar form, at the run's checkpoints (point envs, norml/maml-laf; Figs. 3b, 3d)
+  learning_curves_ENV     held-out post-adaptation return (eval_post_return) against iteration, mean
+                          over seeds with a 95 % bootstrap band, one line per algorithm (Figs. 3a, 3c, 5b, 6a)
+  advantage_ENV           A_psi(s=(0,0), a=(cos w, sin w), s') with s' from the task phi = 0 against w
+                          in degrees (Cartesian, with zero line) at the run's checkpoints (point envs,
+                          norml/maml-laf; Figs. 3b, 3d, which are polar)
   trajectories_ENV        10 trajectories of the meta-policy, meta + offset and the fine-tuned
                           policy on phi = 0, for norml and maml-laf (point envs; Fig. 4)
   pitch_ENV               body pitch of the adapted policies' rollouts, norml against dr (cheetah; Fig. 6b)
   rollout_counts_ENV      post-update return against the number of adaptation rollouts, norml
                           against maml, from the latest checkpoints on held-out tasks (Fig. 7)
+  summary.json            final eval_post_return per seed of every (env, algo) group, with IQM,
+                          bootstrap CIs, solve fractions and P(NoRML > X) (norml/seed_summary.py)
+
+Bands over seeds are per-point percentile-bootstrap CIs of the mean (norml/statistics.py); they
+stay within the seeds' range, so within the attainable returns. One seed: no band.
 
 A run is a directory with config.json ({"config": {...}}) and metrics.jsonl; the seeds of an
 (env, algo) group are its runs.
@@ -30,8 +36,9 @@ import numpy as np
 
 from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, apply_overrides, validate
-from norml.evaluation import mean_and_half_width
 from norml.fsutil import writable_dir_problem
+from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
+from norml.statistics import bootstrap_band
 
 DEFAULT_ROLLOUT_COUNTS = (1, 2, 5, 10, 25, 50)
 ADVANTAGE_ANGLES = 360  # omega = 0, 1, ..., 359 degrees
@@ -41,6 +48,7 @@ POINT_ENVS = ("point-shaped", "point-sparse")
 PITCH_ENVS = ("halfcheetah-motor",)
 ALGO_ORDER = ("norml", "maml-laf", "maml-offset", "maml", "dr")
 COLORS = {"norml": "tab:red", "maml-laf": "tab:orange", "maml-offset": "tab:purple", "maml": "tab:blue", "dr": "tab:green"}
+BAND = "95 % percentile bootstrap of the mean over seeds (none for one seed)"
 
 
 class FiguresError(ValueError):
@@ -182,12 +190,6 @@ def _clean(obj):
     return obj
 
 
-def _fmt(x, digits: int = 3) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "n/a"
-    return f"{x:.{digits}f}"
-
-
 class _Learners:
     """One MetaLearner (and its compiled functions) per config up to the seed."""
 
@@ -245,9 +247,18 @@ def _first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...])
     return chosen
 
 
+def _band(per_seed: list[list[float]]) -> tuple[list[float], list | None, list | None]:
+    """Mean over seeds of per_seed [seeds, points] and its 95 % bootstrap band (None for one seed)."""
+    if len(per_seed) < 2:
+        return [float(v) for v in np.mean(per_seed, axis=0)], None, None
+    mean, low, high = bootstrap_band(np.asarray(per_seed, np.float64), 0.95)
+    return mean.tolist(), low.tolist(), high.tolist()
+
+
 def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
-    """Per algorithm: the mean and 95 % CI over seeds of eval_post_return at every iteration all
-    its seeds evaluated (or of the training post_return where a seed has no evaluation rows)."""
+    """Per algorithm: the mean over seeds of eval_post_return at every iteration all its seeds
+    evaluated (or of the training post_return where a seed has no evaluation rows), with the
+    95 % percentile-bootstrap band of the mean (band_low, band_high: None for one seed)."""
     algorithms = {}
     for algo, runs in groups.items():
         runs = [r for r in runs if r.metrics]
@@ -257,14 +268,11 @@ def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
         key = "eval_post_return" if held_out else "post_return"
         series = []
         for r in runs:
-            series.append({row["iteration"]: float(row[key]) for row in r.metrics if key in row and row[key] is not None})
+            series.append({row["iteration"]: float(row[key]) for row in r.metrics
+                           if isinstance(row.get(key), (int, float)) and math.isfinite(row[key])})
         iterations = sorted(set.intersection(*(set(s) for s in series)))
         per_seed = [[s[i] for i in iterations] for s in series]
-        means, half_widths = [], []
-        for column in zip(*per_seed):
-            mean, hw = mean_and_half_width(column)
-            means.append(mean)
-            half_widths.append(hw)
+        means, low, high = _band(per_seed) if iterations else ([], None, None)
         algorithms[algo] = {
             "label": paper_name(algo),
             "source": key,
@@ -273,10 +281,11 @@ def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
             "runs": [str(r.path) for r in runs],
             "iterations": iterations,
             "mean": means,
-            "ci95": half_widths,
+            "band_low": low,
+            "band_high": high,
             "per_seed": per_seed,
         }
-    return {"figure": "learning_curves", "env": env, "ci": "95 % Student-t over seeds (none for one seed)", "algorithms": algorithms}
+    return {"figure": "learning_curves", "env": env, "band": BAND, "algorithms": algorithms}
 
 
 def _advantage_inputs(env, omegas):
@@ -293,6 +302,11 @@ def _advantage_inputs(env, omegas):
     step = jax.vmap(lambda s, a: env.step(PointState(s), a, task).observation)
     nexts = step(starts, actions)
     return Transitions(starts, actions, nexts, jnp.ones(omegas.shape, bool))
+
+
+def _angle_index(degrees: float) -> int:
+    """Index of the angle `degrees` in advantage_data's omega grid."""
+    return int(degrees * ADVANTAGE_ANGLES / 360)
 
 
 def _pick(steps: list[int], most: int) -> list[int]:
@@ -320,7 +334,9 @@ def advantage_data(run: Run, learners: _Learners, max_checkpoints: int = MAX_ADV
         state, iteration = _load_checkpoint(run, step)
         values = np.asarray(jax.device_get(compute(state.params, transitions)), np.float64)
         curves.append({"iteration": iteration, "advantage": values.tolist(),
-                       "argmax_deg": float(degrees[int(np.argmax(values))]), "min": float(values.min()), "max": float(values.max())})
+                       "argmax_deg": float(degrees[int(np.argmax(values))]),
+                       "a0_minus_a180": float(values[_angle_index(0)] - values[_angle_index(180)]),
+                       "min": float(values.min()), "max": float(values.max())})
     return {
         "run": str(run.path), "algo": run.algo, "seed": run.seed, "env": run.env,
         "omega_deg": degrees.tolist(),
@@ -420,43 +436,35 @@ def pitch_data(run: Run, learners: _Learners, seed: int) -> dict:
 
 def rollout_count_data(env: str, groups: dict[str, list[Run]], learners: _Learners, counts: tuple[int, ...], seed: int) -> dict:
     """Per algorithm and K: post-update (and pre-update) held-out return from the latest checkpoints.
-    Mean over seeds with a 95 % CI over seeds; for one seed, the CI runs over its tasks x episodes."""
+    Mean over seeds with the 95 % percentile-bootstrap band of the mean over seeds (post_band_low,
+    post_band_high: None for one seed)."""
     import jax
 
     algorithms = {}
     for algo, runs in groups.items():
-        per_seed_post, per_seed_pre, pooled_post = [], [], []
+        per_seed_post, per_seed_pre = [], []
         used = []
         for run in runs:
             state, iteration = _load_checkpoint(run)
             c = run.config
             tasks = learners.learner(c).env.heldout_tasks(c.eval_tasks)
-            post_row, pre_row, pooled_row = [], [], []
+            post_row, pre_row = [], []
             for k in counts:
                 fn = learners.get(c, ("evaluate", k), lambda l, k=k, tasks=tasks: jax.jit(
                     lambda p, key: l.evaluate(p, tasks, key, k, l.config.rollouts_per_task)))
                 out = jax.device_get(fn(state.params, jax.random.fold_in(jax.random.key(seed), k)))
                 post_row.append(float(np.mean(out["post_returns"])))
                 pre_row.append(float(np.mean(out["pre_returns"])))
-                pooled_row.append(np.asarray(out["post_returns"], np.float64).ravel())
             per_seed_post.append(post_row)
             per_seed_pre.append(pre_row)
-            pooled_post.append(pooled_row)
             used.append({"run": str(run.path), "seed": run.seed, "iteration": iteration,
                          "heldout_tasks": c.eval_tasks, "score_episodes": c.rollouts_per_task})
-        means, hws, pre_means = [], [], []
-        for j in range(len(counts)):
-            if len(runs) >= 2:
-                mean, hw = mean_and_half_width([row[j] for row in per_seed_post])
-            else:
-                mean, hw = mean_and_half_width(pooled_post[0][j])
-            means.append(mean)
-            hws.append(hw)
-            pre_means.append(float(np.mean([row[j] for row in per_seed_pre])))
+        means, low, high = _band(per_seed_post)
         algorithms[algo] = {
             "label": paper_name(algo), "runs": used, "seeds": [r.seed for r in runs],
-            "ci_over": "seeds" if len(runs) >= 2 else "tasks x episodes of the one seed",
-            "post_mean": means, "post_ci95": hws, "pre_mean": pre_means,
+            "band": BAND if len(runs) >= 2 else "none (one seed)",
+            "post_mean": means, "post_band_low": low, "post_band_high": high,
+            "pre_mean": np.mean(per_seed_pre, axis=0).tolist(),
             "per_seed_post": per_seed_post, "per_seed_pre": per_seed_pre,
         }
     return {"figure": "rollout_counts", "env": env, "rollout_counts": list(counts), "seed": seed, "algorithms": algorithms}
@@ -487,14 +495,14 @@ def draw_learning_curves(data: dict, out: Path, name: str) -> list[str]:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for algo, d in data["algorithms"].items():
-        x, mean, hw = np.asarray(d["iterations"]), np.asarray(d["mean"], float), np.asarray(d["ci95"], float)
+        x, mean = np.asarray(d["iterations"]), np.asarray(d["mean"], float)
         label = f"{d['label']} (n={len(d['seeds'])})" + ("" if d["held_out"] else ", training post_return")
         ax.plot(x, mean, color=COLORS.get(algo), label=label, marker="o" if len(x) < 30 else None, ms=3)
-        if np.isfinite(hw).any():
-            ax.fill_between(x, mean - hw, mean + hw, color=COLORS.get(algo), alpha=0.2, linewidth=0)
+        if d["band_low"] is not None:
+            ax.fill_between(x, d["band_low"], d["band_high"], color=COLORS.get(algo), alpha=0.2, linewidth=0)
     ax.set_xlabel("meta-training iteration")
     ax.set_ylabel("post-adaptation return (held-out tasks)")
-    ax.set_title(f"{data['env']}: learning curves (mean, 95 % CI over seeds)")
+    ax.set_title(f"{data['env']}: learning curves (mean, 95 % bootstrap band over seeds)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out, name)
@@ -505,23 +513,26 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
     n = len(runs_data)
     cols = min(n, 3)
     rows = math.ceil(n / cols)
-    fig = plt.figure(figsize=(4.2 * cols, 4.2 * rows))
-    for i, d in enumerate(runs_data):
-        ax = fig.add_subplot(rows, cols, i + 1, projection="polar")
-        theta = np.deg2rad(np.append(d["omega_deg"], d["omega_deg"][0]))
-        cmap = plt.get_cmap("viridis")
-        lo = min(c["min"] for c in d["checkpoints"])
-        hi = max(c["max"] for c in d["checkpoints"])
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    for ax, d in zip(axes.flat, runs_data):
+        # Cartesian, not the paper's polar radius = A: a polar radius cannot show A < 0 truthfully
+        ax.axhline(0.0, color="black", lw=0.8)
         for j, c in enumerate(d["checkpoints"]):
-            r = np.append(c["advantage"], c["advantage"][0])
-            shade = cmap(j / max(len(d["checkpoints"]) - 1, 1))
-            ax.plot(theta, r, color=shade, lw=1.3, label=f"iter {c['iteration']}")
-        pad = 0.05 * (hi - lo) if hi > lo else 0.1
-        ax.set_ylim(lo - pad, hi + pad)
+            ax.plot(d["omega_deg"], c["advantage"], color=cmap(j / max(len(d["checkpoints"]) - 1, 1)), lw=1.3,
+                    label=f"iter {c['iteration']}")
+        ax.set_xlim(0, 360)
+        ax.set_xticks(range(0, 361, 90))
+        ax.set_xlabel("action angle w (degrees)", fontsize=8)
+        ax.set_ylabel("A_psi", fontsize=8)
         ax.set_title(f"{paper_name(d['algo'])}, seed {d['seed']}", fontsize=10)
         ax.tick_params(labelsize=7)
-        ax.legend(fontsize=6, loc="lower left", bbox_to_anchor=(0.9, -0.1))
-    fig.suptitle(f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s'), phi = 0", fontsize=11)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.suptitle(f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s') against w, phi = 0 "
+                 "(Cartesian; black line: A = 0)", fontsize=10)
     fig.tight_layout()
     return _save(fig, out, name)
 
@@ -574,24 +585,24 @@ def draw_rollout_counts(data: dict, out: Path, name: str) -> list[str]:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     x = np.asarray(data["rollout_counts"])
     for algo, d in data["algorithms"].items():
-        mean, hw = np.asarray(d["post_mean"], float), np.asarray(d["post_ci95"], float)
-        ax.errorbar(x, mean, yerr=np.where(np.isfinite(hw), hw, 0.0), color=COLORS.get(algo), marker="o", capsize=3,
-                    label=f"{d['label']} (n={len(d['seeds'])})")
+        mean = np.asarray(d["post_mean"], float)
+        band = None if d["post_band_low"] is None else [mean - np.asarray(d["post_band_low"]), np.asarray(d["post_band_high"]) - mean]
+        ax.errorbar(x, mean, yerr=band, color=COLORS.get(algo), marker="o", capsize=3, label=f"{d['label']} (n={len(d['seeds'])})")
     ax.set_xscale("log")
     ax.xaxis.set_minor_locator(plt.NullLocator())
     ax.set_xticks(x)
     ax.set_xticklabels([str(k) for k in x])
     ax.set_xlabel("adaptation rollouts K")
     ax.set_ylabel("post-update return (held-out tasks)")
-    ax.set_title(f"{data['env']}: post-update return vs rollouts")
+    ax.set_title(f"{data['env']}: post-update return vs rollouts (95 % bootstrap band over seeds)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out, name)
 
 
 # ---------------------------------------------------------------------------------- the report
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+def _band_cells(low: list | None, high: list | None, j: int) -> list[str]:
+    return ["n/a (one seed)"] * 2 if low is None else [fmt(low[j]), fmt(high[j])]
 
 
 def _write_json(out: Path, name: str, data: dict) -> str:
@@ -626,11 +637,16 @@ def make_figures(
     figures: dict[str, list[str]] = {}
     skipped: list[str] = []
     report = ["# norml figures", "", f"{len(runs)} run(s); evaluation seed {seed}.", ""]
-    report += _table(["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
+    report += markdown_table(["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
                      [[f"`{r.path}`", r.env, r.algo, str(r.seed), str(r.metrics[-1]["iteration"] if r.metrics else 0),
-                       _fmt(next((row["eval_post_return"] for row in reversed(r.metrics) if "eval_post_return" in row), None)),
+                       fmt((final_held_out(r.metrics) or (None, None))[1]),
                        "yes" if _has_checkpoint(r) else "no"] for r in runs])
     report.append("")
+
+    # ---- final returns over seeds
+    summary = summarize(by_env)
+    _write_json(out, "summary", summary)
+    report += report_lines(summary, {algo: paper_name(algo) for algo in ALGORITHMS})
 
     # ---- learning curves
     report += ["## Learning curves (Figs. 3a, 3c, 5b, 6a)", ""]
@@ -649,12 +665,13 @@ def make_figures(
             where = "held-out eval_post_return" if d["held_out"] else "**training post_return (some seed has no evaluation rows)**"
             report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, {where}:")
             report.append("")
-            report += _table(["iteration", "mean", "95 % CI half-width"],
-                             [[str(i), _fmt(m), _fmt(h)] for i, m, h in zip(d["iterations"], d["mean"], d["ci95"])])
+            report += markdown_table(["iteration", "mean", "95 % band low", "95 % band high"],
+                                     [[str(i), fmt(m)] + _band_cells(d["band_low"], d["band_high"], j)
+                                      for j, (i, m) in enumerate(zip(d["iterations"], d["mean"]))])
             report.append("")
 
-    # ---- learned advantage, polar
-    report += ["## Learned advantage, polar (Figs. 3b, 3d)", ""]
+    # ---- learned advantage
+    report += ["## Learned advantage against the action angle (Figs. 3b, 3d; drawn Cartesian, not polar)", ""]
     any_advantage = False
     for env in envs:
         candidates = [r for algo, rs in by_env[env].items() if ALGORITHMS[algo].learned_advantage for r in rs]
@@ -682,9 +699,11 @@ def make_figures(
                               "train with keep_checkpoints=0 to keep every checkpoint")
             report.append(f"{paper_name(d['algo'])} seed {d['seed']}:")
             report.append("")
-            report += _table(["iteration", "A at 0 deg", "A at 90 deg", "A at 180 deg", "A at 270 deg", "argmax (deg)", "min", "max"],
-                             [[str(c["iteration"])] + [_fmt(c["advantage"][int(a * ADVANTAGE_ANGLES / 360)]) for a in (0, 90, 180, 270)]
-                              + [_fmt(c["argmax_deg"], 0), _fmt(c["min"]), _fmt(c["max"])] for c in d["checkpoints"]])
+            report += markdown_table(["iteration", "A at 0 deg", "A at 90 deg", "A at 180 deg", "A at 270 deg", "argmax (deg)",
+                                      "A(0 deg) - A(180 deg)", "min", "max"],
+                                     [[str(c["iteration"])] + [fmt(c["advantage"][_angle_index(a)]) for a in (0, 90, 180, 270)]
+                                      + [fmt(c["argmax_deg"], 0), fmt(c["a0_minus_a180"]), fmt(c["min"]), fmt(c["max"])]
+                                      for c in d["checkpoints"]])
             report.append("")
     if not any_advantage:
         _skip(skipped, report, "advantage", "no point-agent runs with a learned advantage (norml, maml-laf)")
@@ -713,8 +732,8 @@ def make_figures(
         for d in runs_data:
             for panel, p in d["panels"].items():
                 rows.append([f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})", PANEL_TITLES[panel],
-                             _fmt(float(np.mean(p["returns"]))), _fmt(float(np.mean(p["final_distance"]))), _fmt(p["final_spread"])])
-        report += _table(["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows)
+                             fmt(float(np.mean(p["returns"]))), fmt(float(np.mean(p["final_distance"]))), fmt(p["final_spread"])])
+        report += markdown_table(["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows)
         report.append("")
     if not any_trajectories:
         _skip(skipped, report, "trajectories", "no point-agent norml or maml-laf runs with checkpoints")
@@ -743,10 +762,10 @@ def make_figures(
                    "adapted policies' rollouts on the held-out tasks; the lowest seed of each algorithm)", ""]
         if len(chosen) < 2:
             report += [f"- no {'dr' if 'norml' in chosen else 'norml'} run with checkpoints: one distribution only", ""]
-        report += _table(["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],
-                         [[f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})", str(len(d["pitch"])), _fmt(d["mean"]),
-                           _fmt(d["std"]), _fmt(d["percentiles"]["5"]), _fmt(d["percentiles"]["50"]), _fmt(d["percentiles"]["95"]),
-                           _fmt(d["mean_return"])] for d in per_algo.values()])
+        report += markdown_table(["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],
+                         [[f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})", str(len(d["pitch"])), fmt(d["mean"]),
+                           fmt(d["std"]), fmt(d["percentiles"]["5"]), fmt(d["percentiles"]["50"]), fmt(d["percentiles"]["95"]),
+                           fmt(d["mean_return"])] for d in per_algo.values()])
         report.append("")
     if not any_pitch:
         _skip(skipped, report, "pitch", "no half-cheetah norml or dr runs with checkpoints")
@@ -769,11 +788,11 @@ def make_figures(
         if len(chosen) < 2:
             report += [f"- no {'maml' if 'norml' in chosen else 'norml'} run with checkpoints: one curve only", ""]
         for algo, d in data["algorithms"].items():
-            report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, 95 % CI over {d['ci_over']}:")
+            report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, band: {d['band']}:")
             report.append("")
-            report += _table(["K", "pre-update mean", "post-update mean", "95 % CI half-width"],
-                             [[str(k), _fmt(p), _fmt(m), _fmt(h)] for k, p, m, h in
-                              zip(data["rollout_counts"], d["pre_mean"], d["post_mean"], d["post_ci95"])])
+            report += markdown_table(["K", "pre-update mean", "post-update mean", "95 % band low", "95 % band high"],
+                                     [[str(k), fmt(p), fmt(m)] + _band_cells(d["post_band_low"], d["post_band_high"], j)
+                                      for j, (k, p, m) in enumerate(zip(data["rollout_counts"], d["pre_mean"], d["post_mean"]))])
             report.append("")
     if not any_counts:
         _skip(skipped, report, "rollout_counts", "no norml or maml runs with checkpoints")
@@ -781,4 +800,4 @@ def make_figures(
     if skipped:
         report += ["## Skipped", ""] + [f"- {line}" for line in skipped] + [""]
     (out / "report.md").write_text("\n".join(report))
-    return {"out": str(out), "runs": len(runs), "figures": figures, "skipped": skipped}
+    return {"out": str(out), "runs": len(runs), "figures": figures, "summary": "summary.json", "skipped": skipped}

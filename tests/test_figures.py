@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from norml.cli import main
-from norml.evaluation import mean_and_half_width
 from norml.figures import find_runs, learning_curve_data, make_figures
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
+from norml.statistics import bootstrap_band, interquartile_mean, interquartile_mean_ci, probability_of_improvement
 from norml.training import checkpoint, train
 
 SMALL = dict(iterations=10, num_tasks=4, rollouts_per_task=5, eval_every=5, eval_tasks=4, checkpoint_every=5,
@@ -61,19 +61,24 @@ def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
     assert not list(figs.glob("pitch_*"))
 
 
-def test_learning_curves_are_the_mean_and_ci_over_seeds_of_the_eval_rows(runs, figs):
+def eval_rows(run_dir):
+    return {r["iteration"]: r["eval_post_return"] for r in metrics(run_dir) if "eval_post_return" in r}
+
+
+def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_rows(runs, figs):
     data = load(figs, "learning_curves_point-shaped")
     norml = data["algorithms"]["norml"]
     assert norml["source"] == "eval_post_return" and norml["seeds"] == [0, 1]
     assert norml["iterations"] == [5, 10]
-    rows = [{r["iteration"]: r["eval_post_return"] for r in metrics(runs / "norml" / f"seed_{s}") if "eval_post_return" in r}
-            for s in (0, 1)]
-    for j, it in enumerate((5, 10)):
-        mean, hw = mean_and_half_width([rows[0][it], rows[1][it]])
-        assert norml["mean"][j] == pytest.approx(mean)
-        assert norml["ci95"][j] == pytest.approx(hw)
+    rows = [eval_rows(runs / "norml" / f"seed_{s}") for s in (0, 1)]
+    curves = np.array([[rows[s][it] for it in (5, 10)] for s in (0, 1)])
+    mean, low, high = bootstrap_band(curves, 0.95)
+    np.testing.assert_allclose(norml["mean"], curves.mean(axis=0))
+    np.testing.assert_allclose(norml["band_low"], low)
+    np.testing.assert_allclose(norml["band_high"], high)
+    assert np.all(curves.min(0) <= low) and np.all(high <= curves.max(0))  # inside the seeds' range
     laf = data["algorithms"]["maml-laf"]
-    assert laf["seeds"] == [0] and laf["ci95"] == [None, None]  # one seed: no band
+    assert laf["seeds"] == [0] and laf["band_low"] is None and laf["band_high"] is None  # one seed: no band
     assert set(data["algorithms"]) == {"norml", "maml-laf"}
 
 
@@ -92,9 +97,11 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     assert list(result["figures"]) == ["learning_curves_point-shaped"]  # nothing else without checkpoints
     report = (out / "report.md").read_text()
     assert "training post_return" in report and len(result["skipped"]) == 4
+    summary = json.loads((out / "summary.json").read_text())["envs"]["point-shaped"]["algorithms"]["maml"]
+    assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
 
 
-def test_polar_advantage_equals_a_psi_evaluated_directly(runs, figs):
+def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs):
     data = load(figs, "advantage_point-shaped")
     assert [(d["algo"], d["seed"]) for d in data["runs"]] == [("norml", 0), ("norml", 1), ("maml-laf", 0)]
     d = data["runs"][0]
@@ -111,6 +118,9 @@ def test_polar_advantage_equals_a_psi_evaluated_directly(runs, figs):
                                        jnp.asarray(s_next / 2.0, jnp.float32))  # observations normalized by the bound 2
         np.testing.assert_allclose(c["advantage"], np.asarray(direct), rtol=1e-5, atol=1e-6)
         assert c["argmax_deg"] == d["omega_deg"][int(np.argmax(direct))]
+        assert c["a0_minus_a180"] == pytest.approx(float(direct[0] - direct[180]), rel=1e-5, abs=1e-6)
+    report = (figs / "report.md").read_text()
+    assert "Cartesian" in report and "A(0 deg) - A(180 deg)" in report
 
 
 def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
@@ -138,11 +148,38 @@ def test_rollout_count_curve_has_one_point_per_count(figs):
     assert data["rollout_counts"] == [1, 3] and data["seed"] == 7
     norml = data["algorithms"]["norml"]
     assert set(data["algorithms"]) == {"norml"}
-    assert len(norml["post_mean"]) == len(norml["post_ci95"]) == len(norml["pre_mean"]) == 2
+    assert len(norml["post_mean"]) == len(norml["post_band_low"]) == len(norml["pre_mean"]) == 2
     assert len(norml["per_seed_post"]) == 2 and all(len(row) == 2 for row in norml["per_seed_post"])
-    for j in range(2):
-        assert norml["post_mean"][j] == pytest.approx(np.mean([row[j] for row in norml["per_seed_post"]]))
-    assert norml["ci_over"] == "seeds" and all(r["iteration"] == 10 for r in norml["runs"])
+    mean, low, high = bootstrap_band(np.array(norml["per_seed_post"]), 0.95)
+    np.testing.assert_allclose(norml["post_mean"], np.mean(norml["per_seed_post"], axis=0))
+    np.testing.assert_allclose(norml["post_band_low"], low)
+    np.testing.assert_allclose(norml["post_band_high"], high)
+    assert norml["band"].startswith("95 % percentile bootstrap") and all(r["iteration"] == 10 for r in norml["runs"])
+
+
+def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seeds(runs, figs):
+    summary = load(figs, "summary")
+    env = summary["envs"]["point-shaped"]
+    assert env["solve_threshold"] == -1.0
+    finals = {algo: [eval_rows(runs / algo / f"seed_{s}")[10] for s in seeds] for algo, seeds in (("norml", (0, 1)), ("maml-laf", (0,)))}
+    norml, laf = env["algorithms"]["norml"], env["algorithms"]["maml-laf"]
+    assert norml["seeds"] == [0, 1] and norml["iterations"] == [10, 10]
+    np.testing.assert_allclose(norml["final_eval_post_return"], finals["norml"])
+    assert norml["mean"] == pytest.approx(np.mean(finals["norml"]))
+    assert norml["iqm"] == pytest.approx(interquartile_mean(finals["norml"]))
+    ci = interquartile_mean_ci(finals["norml"], seed=summary["bootstrap"]["seed"])
+    assert norml["iqm_ci95"] == pytest.approx([ci.low, ci.high])
+    assert norml["solved"] == [v >= -1.0 for v in finals["norml"]]
+    assert norml["solve_fraction"] == pytest.approx(np.mean(np.array(finals["norml"]) >= -1.0))
+    assert laf["iqm_ci95"] is None and laf["final_eval_post_return"] == pytest.approx(finals["maml-laf"])  # one seed: no CI
+    improvement = env["probability_of_improvement"]["maml-laf"]
+    wins = [1.0 if a > b else 0.5 if a == b else 0.0 for a in finals["norml"] for b in finals["maml-laf"]]
+    assert improvement["estimate"] == pytest.approx(np.mean(wins))
+    assert improvement["estimate"] == pytest.approx(probability_of_improvement(finals["norml"], finals["maml-laf"]))
+    assert improvement["ci95"] is None and set(env["probability_of_improvement"]) == {"maml-laf"}
+    report = (figs / "report.md").read_text()
+    assert "## Final held-out return per seed" in report and "| NoRML vs NoRML w/o offset | " in report
+    assert f"| NoRML | 1 | 10 | {finals['norml'][1]:.3f} | " in report  # the per-seed table
 
 
 def _fake_run(path):
@@ -190,7 +227,7 @@ def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path):
     assert set(data["algorithms"]) == {"norml", "maml"}
     for d in data["algorithms"].values():
         assert len(d["post_mean"]) == 6 and all(v is not None for v in d["post_mean"])
-    assert data["algorithms"]["maml"]["ci_over"] == "tasks x episodes of the one seed"
+    assert data["algorithms"]["maml"]["band"] == "none (one seed)" and data["algorithms"]["maml"]["post_band_low"] is None
     assert "trajectories_point-shaped" in result["figures"]  # norml alone: the row without offset is missing
     assert "no maml-laf run with checkpoints" in (out / "report.md").read_text()
 
