@@ -42,6 +42,9 @@ class TrainConfig:
     # policy
     policy_hidden: tuple[int, ...] = _doc("hidden sizes of the policy mean MLP", default=(50, 50))
     policy_activation: Literal["tanh", "relu", "identity"] = _doc("policy hidden activation", default="tanh")
+    policy_mean_squash: Literal["none", "tanh"] = _doc(
+        "bound the policy mean: 'tanh' keeps it inside the action box [-1, 1] (the env clips actions)", default="none"
+    )
     log_std_init: float = _doc("initial log standard deviation of the policy", default=0.0)
     shared_log_std: bool = _doc("one log-std for all action dims (the reference) instead of one each", default=False)
     init_std: float = _doc("std of the truncated-normal initial weights", default=0.1)

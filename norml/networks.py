@@ -53,6 +53,9 @@ class GaussianPolicy:
     log_std_init: float = 0.0
     shared_log_std: bool = False  # the reference's single scalar for all action dims
     init_std: float = 0.1
+    # "tanh" bounds the mean to the action box: with a clipped env a mean far outside it gets no
+    # gradient signal back (every sample acts the same), which trapped point-sparse trainings
+    mean_squash: str = "none"
 
     def init(self, key: jax.Array) -> Params:
         sizes = (self.observation_size, *self.hidden, self.action_size)
@@ -63,7 +66,8 @@ class GaussianPolicy:
         }
 
     def mean(self, params: Params, x: jax.Array) -> jax.Array:
-        return apply_mlp(params["mean"], x, self.activation)
+        mean = apply_mlp(params["mean"], x, self.activation)
+        return jnp.tanh(mean) if self.mean_squash == "tanh" else mean
 
     def log_std(self, params: Params) -> jax.Array:
         return jnp.broadcast_to(params["log_std"], (self.action_size,))

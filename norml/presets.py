@@ -25,6 +25,11 @@ def _inner(lr: float, kind: str, **rest) -> dict[str, Any]:
 
 
 _RATIO = dict(inner_surrogate="ratio")  # the reference's MAML inner loss form
+# Ours, not the reference's: a tanh-bounded policy mean on the sparse point task. With the raw
+# mean, the inner step (alpha = 9) pushes the adapted means far outside the clipped action box
+# (|mu| 5-14 in collapsing seeds); every sample then acts the same, no gradient brings the mean
+# back, and 6 of 10 diagnostic seeds (100-109) failed. Same policy class for every algorithm.
+_BOUNDED_MEAN = dict(policy_mean_squash="tanh")
 _DR = dict(inner_lr_init=0.0, inner_lr_type="fixed")
 # the reference's cheetah networks: a linear policy (14-100-6, identity), a 50-1 ReLU A_psi,
 # whitened baseline targets (the paper's 2x50 tanh: policy_hidden=50,50 policy_activation=tanh)
@@ -44,11 +49,11 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("point-shaped", "norml"): dict(**_inner(10.0, "fixed"), outer_lr=6e-3, log_std_init=-0.75),
     # no DR config in the reference: ours, with the MAML preset's beta
     ("point-shaped", "dr"): dict(**_DR, outer_lr=7e-3, log_std_init=-1.0),
-    ("point-sparse", "maml"): dict(**_inner(1e-4, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-1.25),
-    ("point-sparse", "maml-offset"): dict(**_inner(7.0, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-0.5),
-    ("point-sparse", "maml-laf"): dict(**_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
-    ("point-sparse", "norml"): dict(**_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
-    ("point-sparse", "dr"): dict(**_DR, outer_lr=2e-3, log_std_init=-1.0),
+    ("point-sparse", "maml"): dict(**_BOUNDED_MEAN, **_inner(1e-4, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-1.25),
+    ("point-sparse", "maml-offset"): dict(**_BOUNDED_MEAN, **_inner(7.0, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-0.5),
+    ("point-sparse", "maml-laf"): dict(**_BOUNDED_MEAN, **_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
+    ("point-sparse", "norml"): dict(**_BOUNDED_MEAN, **_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
+    ("point-sparse", "dr"): dict(**_BOUNDED_MEAN, **_DR, outer_lr=2e-3, log_std_init=-1.0),
     # the shipped DR checkpoint's values (beta 3.1e-3, log-std -1.02), not the table's (2e-4, -4.0):
     # over 1000 iterations (seed 0) the table's values stay at post_return ~44, these reach ~498
     ("cartpole-sensor", "dr"): dict(**_DR, outer_lr=3.1e-3, log_std_init=-1.02),

@@ -91,6 +91,7 @@ class MetaLearner:
             log_std_init=config.log_std_init,
             shared_log_std=config.shared_log_std,
             init_std=config.init_std,
+            mean_squash=config.policy_mean_squash,
         )
         advantage_net = None
         if algorithm.learned_advantage:
