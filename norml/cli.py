@@ -39,7 +39,8 @@ def _experiment(args) -> int:
     if args.iterations is not None and args.iterations < 1:
         raise CliError(f"--iterations must be >= 1, got {args.iterations}")
     try:
-        result = run_experiment(args.name, args.out, args.iterations)
+        seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
+        result = run_experiment(args.name, args.out, args.iterations, seeds=seeds)
     except (ExperimentError, FiguresError, CheckpointError, RunDirError, ConfigError) as exc:
         raise CliError(str(exc)) from None
     except NonFiniteError as exc:
@@ -124,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("name", metavar="NAME", help="one of: " + ", ".join(_experiments()))
     exp.add_argument("--out", help="experiment directory (default: experiments/NAME)")
     exp.add_argument("--iterations", type=int, help="override the presets' iterations (e.g. for a quick look)")
+    exp.add_argument("--seeds", metavar="LIST", help="train these seeds instead of the experiment's (e.g. 0-9 or 0,3,7)")
 
     from norml.cli_figures import add_parsers as add_figures_parsers  # figures
 
@@ -319,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
             from norml import cli_figures
 
             return cli_figures.run_figures(args)
+        if args.command == "claims":
+            from norml import cli_figures
+
+            return cli_figures.run_claims(args)
         parser.print_help()
         return EXIT_USAGE
     except (CliError, ConfigError) as exc:
