@@ -24,6 +24,18 @@ def add_parsers(sub) -> None:
     figures.add_argument("--rollout-counts", default="1,2,5,10,25,50", metavar="K,K,...",
                          help="adaptation rollouts of the rollout-count figure (default 1,2,5,10,25,50)")
     figures.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the evaluation rollouts (default 0)")
+    claims = sub.add_parser(
+        "claims",
+        help="check the paper's section-6 claims on committed experiment results (a markdown table)",
+        description=(
+            "Read RESULTS/<experiment>/ (from `norml experiment NAME --out RESULTS/NAME`) and print one row per "
+            "claim of the paper's section 6: what the paper reports, norml's final held-out returns (IQM, 95 % "
+            "stratified-bootstrap CI, seeds) and the verdict. --readme FILE replaces the table between FILE's "
+            "claims markers."
+        ),
+    )
+    claims.add_argument("results", metavar="RESULTS", help="folder of experiment folders (e.g. results/)")
+    claims.add_argument("--readme", metavar="FILE", help="write the table between this file's claims markers")
 
 
 def run_figures(args) -> int:
@@ -45,4 +57,29 @@ def run_figures(args) -> int:
         print(f"  {name}: {', '.join(files)}")
     for line in result["skipped"]:
         print(f"  skipped {line}")
+    return 0
+
+
+def run_claims(args) -> int:
+    from pathlib import Path
+
+    from norml.claims import claims_table, markdown, write_readme_section
+    from norml.cli import CliError
+
+    if not Path(args.results).is_dir():
+        raise CliError(f"results folder {args.results!r} does not exist")
+    from norml.figures import FiguresError
+
+    try:
+        lines = markdown(claims_table(args.results))
+    except FiguresError as exc:
+        raise CliError(str(exc)) from None
+    if args.readme:
+        try:
+            write_readme_section(args.readme, lines)
+        except (OSError, ValueError) as exc:
+            raise CliError(str(exc)) from None
+        print(f"wrote {len(lines) - 2} claims into {args.readme}")
+    else:
+        print("\n".join(lines))
     return 0

@@ -1,0 +1,87 @@
+"""`norml claims`: each paper claim's verdict follows from the results by the stated rules."""
+
+import json
+
+from norml.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, write_readme_section
+from norml.cli import main
+
+
+def write_run(root, experiment, algo, seed, env, evals, every=50):
+    """A run directory with held-out evaluations `evals` at iterations every, 2 every, ..."""
+    run = root / experiment / algo / f"seed_{seed}"
+    run.mkdir(parents=True)
+    config = {"env": env, "algo": algo, "seed": seed, "eval_every": every}
+    if algo == "dr":
+        config.update(inner_lr_init=0.0, inner_lr_type="fixed")
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    rows = [{"iteration": every * (i + 1), "post_return": v, "eval_post_return": v} for i, v in enumerate(evals)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def verdicts(root):
+    return {v.claim: v for v in claims_table(root)}
+
+
+def test_cartpole_claims_follow_the_decision_rules(tmp_path):
+    env = "cartpole-sensor"
+    for seed in range(5):
+        write_run(tmp_path, "fig5b", "norml", seed, env, [300, 500, 500, 500])  # solved at iteration 100
+        write_run(tmp_path, "fig5b", "maml", seed, env, [100, 200, 400, 500])  # solved at 200
+        write_run(tmp_path, "fig5b", "maml-offset", seed, env, [100, 100, 300, 500])
+        write_run(tmp_path, "fig5b", "maml-laf", seed, env, [100, 200, 300, 500])  # does reach 500
+        write_run(tmp_path, "fig5b", "dr", seed, env, [40, 41, 42, 43 + seed])
+    v = verdicts(tmp_path)
+    assert v["DR cannot solve cartpole (presets)"].status == HOLDS
+    assert "solved 0/5" in v["DR cannot solve cartpole (presets)"].result
+    assert v["NoRML and MAML both reach 500 (presets)"].status == HOLDS
+    faster = v["NoRML converges faster than MAML (presets)"]
+    assert faster.status == HOLDS and "IQM 100 vs 200" in faster.result
+    assert v["Without the offset NoRML does not reach a high return (presets)"].status == FAILS
+    assert v["Without the learned advantage convergence is slower (presets)"].status == HOLDS
+    # nothing of the other settings was run
+    assert v["DR cannot solve cartpole (reference observation)"].status == NOT_RUN
+    assert v["NoRML beats MAML in speed and final return on the half cheetah"].status == NOT_RUN
+
+
+def test_a_reversed_outcome_does_not_hold_and_overlap_is_inconclusive(tmp_path):
+    env = "point-sparse"
+    for seed in range(6):
+        write_run(tmp_path, "fig3c", "norml", seed, env, [-90, -50 - seed])  # never >= -2
+        write_run(tmp_path, "fig3c", "maml", seed, env, [-90, -1.5])
+    v = verdicts(tmp_path)
+    assert v["NoRML adapts on the sparse point task"].status == FAILS
+    assert v["MAML degrades dramatically with sparse rewards: NoRML ends above it"].status == FAILS
+    # overlapping outcomes: no decision either way
+    for seed in range(6, 12):
+        write_run(tmp_path / "b", "fig3c", "norml", seed, env, [-90, -1.0 if seed % 2 else -80.0])
+        write_run(tmp_path / "b", "fig3c", "maml", seed, env, [-90, -1.0 if seed % 3 else -80.0])
+    assert verdicts(tmp_path / "b")["MAML degrades dramatically with sparse rewards: NoRML ends above it"].status == "inconclusive"
+
+
+def test_readme_section_is_replaced_between_the_markers_only(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{BEGIN}\nold table\n{END}\nafter\n")
+    write_run(tmp_path / "results", "fig3c", "norml", 0, "point-sparse", [-1.0])
+    assert main(["claims", str(tmp_path / "results"), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert text.startswith("# title\n\nbefore\n") and text.endswith(f"{END}\nafter\n")
+    assert "old table" not in text and "| claim |" in text
+    readme.write_text("no markers here\n")
+    assert main(["claims", str(tmp_path / "results"), "--readme", str(readme)]) == 2
+    assert "no claims markers" in capsys.readouterr().err
+    assert readme.read_text() == "no markers here\n"  # untouched
+    try:
+        write_readme_section(tmp_path / "missing.md", [])
+    except OSError:
+        pass
+    else:
+        raise AssertionError("a missing README must raise")
+
+
+def test_an_unreadable_results_folder_is_an_error_not_a_missing_experiment(tmp_path, capsys):
+    run = tmp_path / "fig3c" / "norml" / "seed_0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text("{not json")
+    assert main(["claims", str(tmp_path)]) == 2
+    assert "config.json is not valid JSON" in capsys.readouterr().err
+    assert main(["claims", str(tmp_path / "nowhere")]) == 2
