@@ -1,0 +1,84 @@
+"""Copy the small artifacts of experiment folders into results/, for committing.
+
+usage: python scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA] [--all-checkpoints]
+
+SRC is an experiment folder (`norml experiment NAME --out SRC`); it lands in results/<basename>.
+Per run directory: config.json, metrics.jsonl and the latest checkpoint (every checkpoint with
+--all-checkpoints or when the run kept them all, keep_checkpoints = 0: the advantage figures
+draw A_psi at each). Per experiment: figures/*.json, report.md and summary.json, plus
+PROVENANCE.json (the code commit that trained it, the copy time, the sizes). TensorBoard
+files and older checkpoints stay behind: `norml figures results/NAME` and `norml claims
+results/` redraw everything from what is copied, and `norml train --resume` continues a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+RUN_FILES = ("config.json", "metrics.jsonl")
+FIGURE_SUFFIXES = (".json", ".md")
+
+
+def _size(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def copy_run(run: Path, dest: Path, all_checkpoints: bool) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in RUN_FILES:
+        shutil.copy2(run / name, dest / name)
+    checkpoints = run / "checkpoints"
+    latest = checkpoints / "latest"
+    if not latest.is_file():
+        return  # a run without a checkpoint yet: its metrics still count
+    config = json.loads((run / "config.json").read_text())["config"]
+    keep_all = all_checkpoints or config.get("keep_checkpoints", 3) == 0
+    steps = sorted(p for p in checkpoints.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    chosen = steps if keep_all else [checkpoints / latest.read_text().strip()]
+    out = dest / "checkpoints"
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir()
+    for step in chosen:
+        shutil.copytree(step, out / step.name)
+    shutil.copy2(latest, out / "latest")
+
+
+def collect(src: Path, into: Path, commit: str | None, all_checkpoints: bool) -> dict:
+    dest = into / src.name
+    runs = sorted(p.parent for p in src.rglob("config.json") if (p.parent / "metrics.jsonl").is_file())
+    for run in runs:
+        copy_run(run, dest / run.relative_to(src), all_checkpoints)
+    figures = src / "figures"
+    if figures.is_dir():
+        (dest / "figures").mkdir(parents=True, exist_ok=True)
+        for f in figures.iterdir():
+            if f.suffix in FIGURE_SUFFIXES:
+                shutil.copy2(f, dest / "figures" / f.name)
+    provenance = {"source": str(src), "code_commit": commit, "copied": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                  "runs": [str(r.relative_to(src)) for r in runs], "bytes": _size(dest)}
+    (dest / "PROVENANCE.json").write_text(json.dumps(provenance, indent=2) + "\n")
+    return provenance
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sources", nargs="+", type=Path)
+    parser.add_argument("--into", type=Path, required=True)
+    parser.add_argument("--commit", help="the commit of the code that trained these runs")
+    parser.add_argument("--all-checkpoints", action="store_true")
+    args = parser.parse_args(argv)
+    for src in args.sources:
+        if not src.is_dir():
+            parser.error(f"{str(src)!r} is not a directory")
+        p = collect(src, args.into, args.commit, args.all_checkpoints)
+        print(f"{src} -> {args.into / src.name}: {len(p['runs'])} run(s), {p['bytes'] / 1e6:.1f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

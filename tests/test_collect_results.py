@@ -1,0 +1,46 @@
+"""scripts/collect_results.py: results/ keeps what the figures, the claims and a resume need."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from norml.cli import main
+from norml.experiments import run_experiment
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "collect_results.py"
+
+
+def _collect_module():
+    spec = importlib.util.spec_from_file_location("collect_results", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_collected_results_redraw_check_claims_and_resume(tmp_path):
+    run_experiment("fig4", tmp_path / "fig4", iterations=4, log=lambda m: None,
+                   overrides={"checkpoint_every": 2, "keep_checkpoints": 2})
+    collect = _collect_module()
+    assert collect.main([str(tmp_path / "fig4"), "--into", str(tmp_path / "results"), "--commit", "abc123"]) == 0
+    out = tmp_path / "results" / "fig4"
+    run = out / "norml" / "seed_0"
+    # only the latest checkpoint, no TensorBoard files
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest", "step_000004"]
+    assert not (run / "tensorboard").exists() and (tmp_path / "fig4" / "norml" / "seed_0" / "tensorboard").exists()
+    assert (out / "figures" / "summary.json").exists() and (out / "figures" / "report.md").exists()
+    assert not list((out / "figures").glob("*.png"))
+    provenance = json.loads((out / "PROVENANCE.json").read_text())
+    assert provenance["code_commit"] == "abc123" and set(provenance["runs"]) == {"norml/seed_0", "maml-laf/seed_0"}
+    # the copy redraws the trajectories and feeds the claims table
+    assert main(["figures", str(out), "--out", str(tmp_path / "redrawn"), "--rollout-counts", "1"]) == 0
+    redrawn = json.loads((tmp_path / "redrawn" / "trajectories_point-shaped.json").read_text())
+    original = json.loads((tmp_path / "fig4" / "figures" / "trajectories_point-shaped.json").read_text())
+    assert redrawn["runs"][0]["panels"]["fine_tuned"]["returns"] == original["runs"][0]["panels"]["fine_tuned"]["returns"]
+    assert main(["claims", str(tmp_path / "results")]) == 0
+    # and a run continues from its collected checkpoint
+    assert main(["train", "--resume", str(run), "--iterations", "6", "--quiet"]) == 0
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == list(range(1, 7))
