@@ -73,8 +73,12 @@ def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict 
         from norml.envs.halfcheetah import raw_batch_throughput
 
         # the simulator alone at the policy's action noise (the gait sets the contact cost)
-        raw = raw_batch_throughput(config.num_tasks * config.rollouts_per_task, 300, config.sim_threads,
-                                   control_std=float(jax.numpy.exp(config.log_std_init)))
+        raw = raw_batch_throughput(
+            config.num_tasks * config.rollouts_per_task,
+            300,
+            config.sim_threads,
+            control_std=float(jax.numpy.exp(config.log_std_init)),
+        )
         row["raw_mujoco_batch_steps_per_s"] = round(raw)
         row["ratio"] = round(row["train_valid_steps_per_s"] / raw, 3)
     return row
@@ -92,7 +96,9 @@ def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats:
         jax.block_until_ready(compiled(state, iterations))
         times[name] = _best_of(lambda: compiled(state, iterations), repeats) / iterations
     return {
-        "env": env, "algo": algo, "seeds": num_seeds,
+        "env": env,
+        "algo": algo,
+        "seeds": num_seeds,
         "s_per_iteration_one_seed": round(times["single"], 5),
         "s_per_iteration_all_seeds_vmapped": round(times["vmapped"], 5),
         "speedup_over_sequential": round(num_seeds * times["single"] / times["vmapped"], 2),
@@ -104,8 +110,22 @@ def whole_process(env: str, algo: str, iterations: int) -> float:
     import tempfile
 
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "norml", "train", "--env", env, "--algo", algo, "--iterations", str(iterations),
-               "--out", out, "--quiet", "--force"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "norml",
+            "train",
+            "--env",
+            env,
+            "--algo",
+            algo,
+            "--iterations",
+            str(iterations),
+            "--out",
+            out,
+            "--quiet",
+            "--force",
+        ]
         start = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         return time.perf_counter() - start
@@ -123,8 +143,18 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"# {platform.node()} {os.cpu_count()} cpus, jax {jax.__version__} on {jax.default_backend()}")
-    header = ["env", "algo", "batch", "compile_s", "s_per_iteration", "train_steps_per_s", "train_valid_steps_per_s",
-              "rollout_steps_per_s", "raw_mujoco_batch_steps_per_s", "ratio"]
+    header = [
+        "env",
+        "algo",
+        "batch",
+        "compile_s",
+        "s_per_iteration",
+        "train_steps_per_s",
+        "train_valid_steps_per_s",
+        "rollout_steps_per_s",
+        "raw_mujoco_batch_steps_per_s",
+        "ratio",
+    ]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     rows = []
@@ -143,9 +173,11 @@ def main() -> None:
             for algo in args.algos.split(","):
                 row = seeds_speedup(env, algo, args.seeds_speedup, args.iterations, args.repeats)
                 rows.append(row)
-                print(f"{args.seeds_speedup} seeds vmapped, {env} {algo}: {row['s_per_iteration_all_seeds_vmapped']} s/iteration "
-                      f"against {row['s_per_iteration_one_seed']} for one seed: {row['speedup_over_sequential']}x over sequential",
-                      flush=True)
+                print(
+                    f"{args.seeds_speedup} seeds vmapped, {env} {algo}: {row['s_per_iteration_all_seeds_vmapped']} s/iteration "
+                    f"against {row['s_per_iteration_one_seed']} for one seed: {row['speedup_over_sequential']}x over sequential",
+                    flush=True,
+                )
     if args.whole_process:
         for env in args.envs.split(","):
             for algo in args.algos.split(","):

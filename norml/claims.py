@@ -130,6 +130,7 @@ def _above(experiment, env, x, y):
         fx, fy = finals(runs[x]), finals(runs[y])
         text, status = compare(fx, fy)
         return f"{x}: {describe(fx, threshold)}; {y}: {describe(fy, threshold)}; {text}", status
+
     return check
 
 
@@ -139,6 +140,7 @@ def _faster_than(experiment, env, x, y):
         if runs is None:
             return "", NOT_RUN
         return _faster(runs[x], runs[y], SOLVE_THRESHOLDS[env][0])
+
     return check
 
 
@@ -152,6 +154,7 @@ def _solve_fraction(experiment, env, algo, solves: bool):
         fraction = statistics.solve_fraction(values, threshold)
         ok = fraction >= 0.8 if solves else fraction <= 0.2
         return f"{algo}: {describe(values, threshold)}", HOLDS if ok else FAILS
+
     return check
 
 
@@ -171,6 +174,7 @@ def _offset_levels(results):
 
 def _advantage_peak(experiment, env):
     """The final A_psi of every NoRML seed peaks within 45 degrees of 0 and A(0) > A(180)."""
+
     def check(results):
         data = results.figure(experiment, f"advantage_{env}")
         curves = [r for r in (data or {}).get("runs", []) if r.get("algo") == "norml" and r.get("checkpoints")]
@@ -180,9 +184,12 @@ def _advantage_peak(experiment, env):
         angles = [((c["argmax_deg"] + 180.0) % 360.0) - 180.0 for c in last]
         near = sum(abs(a) <= 45.0 for a in angles)
         positive = sum(c["a0_minus_a180"] > 0 for c in last)
-        text = (f"{len(last)} seeds: argmax {', '.join(f'{a:.0f}' for a in angles)} deg (within 45 deg of 0: {near}); "
-                f"A(0)-A(180) > 0 in {positive}")
+        text = (
+            f"{len(last)} seeds: argmax {', '.join(f'{a:.0f}' for a in angles)} deg (within 45 deg of 0: {near}); "
+            f"A(0)-A(180) > 0 in {positive}"
+        )
         return text, HOLDS if near == positive == len(last) else FAILS if 2 * near < len(last) else INCONCLUSIVE
+
     return check
 
 
@@ -195,8 +202,10 @@ def _offset_trajectories(results):
     spread = {a: {k: v["final_spread"] for k, v in p.items()} for a, p in panels.items()}
     n, w = spread["norml"], spread["maml-laf"]
     ok = n["fine_tuned"] < n["meta"] and w["fine_tuned"] < w["meta"] and n["fine_tuned"] < w["fine_tuned"]
-    text = (f"spread of final positions, meta -> fine-tuned: NoRML {n['meta']:.3f} -> {n['fine_tuned']:.3f}, "
-            f"w/o offset {w['meta']:.3f} -> {w['fine_tuned']:.3f} (seed 0)")
+    text = (
+        f"spread of final positions, meta -> fine-tuned: NoRML {n['meta']:.3f} -> {n['fine_tuned']:.3f}, "
+        f"w/o offset {w['meta']:.3f} -> {w['fine_tuned']:.3f} (seed 0)"
+    )
     return text, HOLDS if ok else FAILS
 
 
@@ -207,8 +216,10 @@ def _pitch(results):
     if not {"norml", "dr"} <= set(runs):
         return "", NOT_RUN
     n, d = runs["norml"], runs["dr"]
-    text = (f"pitch std NoRML {n['std']:.3f} vs DR {d['std']:.3f} rad; return {n['mean_return']:.0f} vs "
-            f"{d['mean_return']:.0f} (iteration {n['iteration']} / {d['iteration']}, seed {n['seed']})")
+    text = (
+        f"pitch std NoRML {n['std']:.3f} vs DR {d['std']:.3f} rad; return {n['mean_return']:.0f} vs "
+        f"{d['mean_return']:.0f} (iteration {n['iteration']} / {d['iteration']}, seed {n['seed']})"
+    )
     return text, HOLDS if n["std"] < d["std"] else FAILS
 
 
@@ -225,7 +236,11 @@ def _rollouts(results):
         best = max(post.values())
         enough = [k for k in counts if post[k] >= 0.9 * best] if best > 0 else []
         fewest = min(enough) if enough else None
-        parts.append(f"{algo}: " + ", ".join(f"K={k}: {post[k]:.0f}" for k in counts) + f" (fewest K within 90 % of best: {fewest})")
+        parts.append(
+            f"{algo}: "
+            + ", ".join(f"K={k}: {post[k]:.0f}" for k in counts)
+            + f" (fewest K within 90 % of best: {fewest})"
+        )
         ok &= (fewest == 1) if wants_one else (fewest is not None and fewest >= 5)
     return "; ".join(parts), HOLDS if ok else FAILS
 
@@ -240,52 +255,141 @@ def _cheetah_speed(results):
     if len(runs["norml"]) < 2 or len(runs["maml"]) < 2:
         fx, fy = finals(runs["norml"]), finals(runs["maml"])
         status = HOLDS if min(fx) > max(fy) and area(runs["norml"][0]) > area(runs["maml"][0]) else FAILS
-        return (f"one seed each: final {fmt(fx[0], 0)} vs {fmt(fy[0], 0)}, mean of the held-out curve "
-                f"{area(runs['norml'][0]):.0f} vs {area(runs['maml'][0]):.0f} (too few seeds for a CI)"), status
+        return (
+            f"one seed each: final {fmt(fx[0], 0)} vs {fmt(fy[0], 0)}, mean of the held-out curve "
+            f"{area(runs['norml'][0]):.0f} vs {area(runs['maml'][0]):.0f} (too few seeds for a CI)"
+        ), status
     speed_text, speed_status = compare([area(r) for r in runs["norml"]], [area(r) for r in runs["maml"]])
-    return f"final {final_text}; curve mean {speed_text}", HOLDS if final_status == speed_status == HOLDS else final_status
+    return (
+        f"final {final_text}; curve mean {speed_text}",
+        HOLDS if final_status == speed_status == HOLDS else final_status,
+    )
 
 
 Check = Callable[[Results], tuple[str, str]]
 CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
-    ("NoRML with offset ends above MAML on the shaped point task", "6.3, Fig. 3a", "NoRML about -0.4, MAML below -1",
-     "fig3a", _above("fig3a", "point-shaped", "norml", "maml")),
-    ("With the offset up to about -0.4; without it (MAML, NoRML w/o offset) none above -1", "6.3, Fig. 3a",
-     "as high as -0.4 with, none above -1 without", "fig3a", _offset_levels),
-    ("A_psi peaks toward the goal (0 deg), shaped reward", "6.2, Fig. 3b", "bell shape peaked around 0 deg",
-     "fig3a", _advantage_peak("fig3a", "point-shaped")),
-    ("NoRML adapts on the sparse point task", "6.2, Fig. 3c", "NoRML converges; the issue's bar: >= -2.0",
-     "fig3c", _solve_fraction("fig3c", "point-sparse", "norml", solves=True)),
-    ("MAML degrades dramatically with sparse rewards: NoRML ends above it", "6.2, Fig. 3c", "MAML far below NoRML",
-     "fig3c", _above("fig3c", "point-sparse", "norml", "maml")),
-    ("A_psi peaks around 0 deg with sparse rewards too", "6.2, Fig. 3d", "similar shape, peak around 0 deg",
-     "fig3c", _advantage_peak("fig3c", "point-sparse")),
-    ("Fine-tuned rollouts are consistent; the offset reduces variance further", "6.3, Fig. 4",
-     "meta-policies explore, fine-tuned go straight, tighter with offset", "fig4", _offset_trajectories),
-) + tuple(
-    claim
-    for experiment, setting in (("fig5b", "presets"), ("fig5b-reference", "reference observation"))
-    for claim in (
-        (f"DR cannot solve cartpole ({setting})", "7.1, Fig. 5b", "DR stays far below 500", experiment,
-         _solve_fraction(experiment, "cartpole-sensor", "dr", solves=False)),
-        (f"NoRML and MAML both reach 500 ({setting})", "7.1, Fig. 5b", "both converge to 500", experiment,
-         lambda r, e=experiment: _both(r, e)),
-        (f"NoRML converges faster than MAML ({setting})", "7.1, Fig. 5b", "NoRML first", experiment,
-         _faster_than(experiment, "cartpole-sensor", "norml", "maml")),
-        (f"Without the offset NoRML does not reach a high return ({setting})", "7.1, Fig. 5b",
-         "NoRML w/o offset stays low", experiment, _solve_fraction(experiment, "cartpole-sensor", "maml-laf", solves=False)),
-        (f"Without the learned advantage convergence is slower ({setting})", "7.1, Fig. 5b",
-         "NoRML w/o LAF converges later than NoRML", experiment, _faster_than(experiment, "cartpole-sensor", "norml", "maml-offset")),
+    (
+        (
+            "NoRML with offset ends above MAML on the shaped point task",
+            "6.3, Fig. 3a",
+            "NoRML about -0.4, MAML below -1",
+            "fig3a",
+            _above("fig3a", "point-shaped", "norml", "maml"),
+        ),
+        (
+            "With the offset up to about -0.4; without it (MAML, NoRML w/o offset) none above -1",
+            "6.3, Fig. 3a",
+            "as high as -0.4 with, none above -1 without",
+            "fig3a",
+            _offset_levels,
+        ),
+        (
+            "A_psi peaks toward the goal (0 deg), shaped reward",
+            "6.2, Fig. 3b",
+            "bell shape peaked around 0 deg",
+            "fig3a",
+            _advantage_peak("fig3a", "point-shaped"),
+        ),
+        (
+            "NoRML adapts on the sparse point task",
+            "6.2, Fig. 3c",
+            "NoRML converges; the issue's bar: >= -2.0",
+            "fig3c",
+            _solve_fraction("fig3c", "point-sparse", "norml", solves=True),
+        ),
+        (
+            "MAML degrades dramatically with sparse rewards: NoRML ends above it",
+            "6.2, Fig. 3c",
+            "MAML far below NoRML",
+            "fig3c",
+            _above("fig3c", "point-sparse", "norml", "maml"),
+        ),
+        (
+            "A_psi peaks around 0 deg with sparse rewards too",
+            "6.2, Fig. 3d",
+            "similar shape, peak around 0 deg",
+            "fig3c",
+            _advantage_peak("fig3c", "point-sparse"),
+        ),
+        (
+            "Fine-tuned rollouts are consistent; the offset reduces variance further",
+            "6.3, Fig. 4",
+            "meta-policies explore, fine-tuned go straight, tighter with offset",
+            "fig4",
+            _offset_trajectories,
+        ),
     )
-) + (
-    ("DR with the table's hyperparameters cannot solve cartpole", "7.1, Fig. 5b", "DR stays far below 500",
-     "fig5b-dr-table", _solve_fraction("fig5b-dr-table", "cartpole-sensor", "dr", solves=False)),
-    ("NoRML beats MAML in speed and final return on the half cheetah", "7.2, Fig. 6a", "MAML struggles to adapt",
-     "fig6a (or fig7)", _cheetah_speed),
-    ("DR's cheetah gait pitches more than fine-tuned NoRML's", "7.2, Fig. 6b", "similar return, wider pitch distribution",
-     "fig6b", _pitch),
-    ("NoRML adapts from one rollout, MAML needs five or more", "7.2, Fig. 7", "NoRML K = 1 suffices; MAML K >= 5",
-     "fig7", _rollouts),
+    + tuple(
+        claim
+        for experiment, setting in (("fig5b", "presets"), ("fig5b-reference", "reference observation"))
+        for claim in (
+            (
+                f"DR cannot solve cartpole ({setting})",
+                "7.1, Fig. 5b",
+                "DR stays far below 500",
+                experiment,
+                _solve_fraction(experiment, "cartpole-sensor", "dr", solves=False),
+            ),
+            (
+                f"NoRML and MAML both reach 500 ({setting})",
+                "7.1, Fig. 5b",
+                "both converge to 500",
+                experiment,
+                lambda r, e=experiment: _both(r, e),
+            ),
+            (
+                f"NoRML converges faster than MAML ({setting})",
+                "7.1, Fig. 5b",
+                "NoRML first",
+                experiment,
+                _faster_than(experiment, "cartpole-sensor", "norml", "maml"),
+            ),
+            (
+                f"Without the offset NoRML does not reach a high return ({setting})",
+                "7.1, Fig. 5b",
+                "NoRML w/o offset stays low",
+                experiment,
+                _solve_fraction(experiment, "cartpole-sensor", "maml-laf", solves=False),
+            ),
+            (
+                f"Without the learned advantage convergence is slower ({setting})",
+                "7.1, Fig. 5b",
+                "NoRML w/o LAF converges later than NoRML",
+                experiment,
+                _faster_than(experiment, "cartpole-sensor", "norml", "maml-offset"),
+            ),
+        )
+    )
+    + (
+        (
+            "DR with the table's hyperparameters cannot solve cartpole",
+            "7.1, Fig. 5b",
+            "DR stays far below 500",
+            "fig5b-dr-table",
+            _solve_fraction("fig5b-dr-table", "cartpole-sensor", "dr", solves=False),
+        ),
+        (
+            "NoRML beats MAML in speed and final return on the half cheetah",
+            "7.2, Fig. 6a",
+            "MAML struggles to adapt",
+            "fig6a (or fig7)",
+            _cheetah_speed,
+        ),
+        (
+            "DR's cheetah gait pitches more than fine-tuned NoRML's",
+            "7.2, Fig. 6b",
+            "similar return, wider pitch distribution",
+            "fig6b",
+            _pitch,
+        ),
+        (
+            "NoRML adapts from one rollout, MAML needs five or more",
+            "7.2, Fig. 7",
+            "NoRML K = 1 suffices; MAML K >= 5",
+            "fig7",
+            _rollouts,
+        ),
+    )
 )
 
 
@@ -312,7 +416,9 @@ def claims_table(results_root: str | Path) -> list[Verdict]:
 
 def markdown(verdicts: list[Verdict]) -> list[str]:
     rows = [[v.claim, v.where, v.paper, f"`{v.setting}`", v.result, f"**{v.status}**"] for v in verdicts]
-    return markdown_table(["claim", "paper", "paper reports", "results/", "norml (final held-out eval_post_return)", "verdict"], rows)
+    return markdown_table(
+        ["claim", "paper", "paper reports", "results/", "norml (final held-out eval_post_return)", "verdict"], rows
+    )
 
 
 def write_readme_section(readme: str | Path, lines: list[str]) -> None:

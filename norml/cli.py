@@ -79,15 +79,22 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="meta-train a policy",
         description="Meta-train ALGO on ENV from its preset; any config field can be overridden.",
-        epilog=_overview() + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n" + field_help(),
+        epilog=_overview()
+        + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n"
+        + field_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     train.add_argument("--env", help="environment: " + ", ".join(_env_names()))
     train.add_argument("--algo", help="algorithm: " + ", ".join(ALGORITHMS))
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
-    train.add_argument("--seeds", metavar="LIST", help="several seeds in one compiled run, e.g. 0-4 or 0,3,7 (writes DIR/seed_<s>/)")
-    train.add_argument("--network", choices=("paper", "reference"),
-                       help="network sizes over the preset: the paper's (2x50 tanh policy, 2x50 ReLU A_psi) or the reference code's")
+    train.add_argument(
+        "--seeds", metavar="LIST", help="several seeds in one compiled run, e.g. 0-4 or 0,3,7 (writes DIR/seed_<s>/)"
+    )
+    train.add_argument(
+        "--network",
+        choices=("paper", "reference"),
+        help="network sizes over the preset: the paper's (2x50 tanh policy, 2x50 ReLU A_psi) or the reference code's",
+    )
     train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
     train.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
     train.add_argument("--force", action="store_true", help="reuse an output directory that holds a run")
@@ -105,8 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
         )
     sub.add_parser("presets", help="list the presets and their values")
 
-    ev = sub.add_parser("eval", help="held-out returns before and after adaptation, with 95 %% CIs",
-                        description="Evaluate a run's checkpoint on its env's fixed held-out tasks.")
+    ev = sub.add_parser(
+        "eval",
+        help="held-out returns before and after adaptation, with 95 %% CIs",
+        description="Evaluate a run's checkpoint on its env's fixed held-out tasks.",
+    )
     ev.add_argument("run_dir", metavar="DIR")
     ev.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
     ev.add_argument("--tasks", type=int, metavar="N", help="held-out tasks (default: the run's eval_tasks)")
@@ -120,12 +130,17 @@ def build_parser() -> argparse.ArgumentParser:
     from norml.cli_deploy import add_parsers as add_deploy_parsers  # adapt, rollout
 
     add_deploy_parsers(sub)
-    exp = sub.add_parser("experiment", help="run everything one paper figure needs, then draw it (resumable)",
-                         description="Experiments: " + "; ".join(f"{e.name} = {e.figure}" for e in _experiments().values()))
+    exp = sub.add_parser(
+        "experiment",
+        help="run everything one paper figure needs, then draw it (resumable)",
+        description="Experiments: " + "; ".join(f"{e.name} = {e.figure}" for e in _experiments().values()),
+    )
     exp.add_argument("name", metavar="NAME", help="one of: " + ", ".join(_experiments()))
     exp.add_argument("--out", help="experiment directory (default: experiments/NAME)")
     exp.add_argument("--iterations", type=int, help="override the presets' iterations (e.g. for a quick look)")
-    exp.add_argument("--seeds", metavar="LIST", help="train these seeds instead of the experiment's (e.g. 0-9 or 0,3,7)")
+    exp.add_argument(
+        "--seeds", metavar="LIST", help="train these seeds instead of the experiment's (e.g. 0-9 or 0,3,7)"
+    )
 
     from norml.cli_figures import add_parsers as add_figures_parsers  # figures
 
@@ -168,7 +183,7 @@ def _resolve_resume(args, file_fields, overrides):
     probe = out
     if seed_dirs and not (out / checkpoint.CHECKPOINT_DIR).exists():
         try:
-            seeds = sorted(int(p.name[len("seed_"):]) for p in seed_dirs)
+            seeds = sorted(int(p.name[len("seed_") :]) for p in seed_dirs)
         except ValueError:
             raise CliError(f"{str(out)!r} holds seed directories with bad names") from None
         probe = seed_dirs[0]
@@ -206,7 +221,9 @@ def _train(args) -> int:
             raise CliError("give either --seed or --seeds")
         config = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
         label = f"seeds{args.seeds}" if seeds else f"seed{config.seed}"
-        out = args.out or str(Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
+        out = args.out or str(
+            Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+        )
         try:  # refuse a used or unwritable directory before any work
             for path in [seed_dir(out, s) for s in seeds] if seeds else [out]:
                 prepare_run_dir(path, args.force)
@@ -276,22 +293,40 @@ def _eval(args) -> int:
         rollouts = tuple(int(k) for k in args.rollouts.split(","))
     except ValueError:
         raise CliError(f"--rollouts must be a comma-separated list of integers, got {args.rollouts!r}") from None
-    for name, value in (("--rollouts", min(rollouts)), ("--steps", args.steps), ("--tasks", args.tasks or 1), ("--episodes", args.episodes or 1)):
+    for name, value in (
+        ("--rollouts", min(rollouts)),
+        ("--steps", args.steps),
+        ("--tasks", args.tasks or 1),
+        ("--episodes", args.episodes or 1),
+    ):
         if value < 1:
             raise CliError(f"{name} must be >= 1, got {value}")
     if args.json and Path(args.json).exists() and Path(args.json).is_dir():
         raise CliError(f"--json {args.json!r} is a directory")
     try:
-        report = evaluate_run(args.run_dir, args.checkpoint, args.tasks, rollouts, args.steps, args.episodes, args.deterministic, args.seed)
+        report = evaluate_run(
+            args.run_dir,
+            args.checkpoint,
+            args.tasks,
+            rollouts,
+            args.steps,
+            args.episodes,
+            args.deterministic,
+            args.seed,
+        )
     except CheckpointError as exc:
         raise CliError(str(exc)) from None
-    print(f"{report['env']} {report['algo']}, {report['checkpoint']} (iteration {report['iteration']}): "
-          f"{report['heldout_tasks']} held-out tasks x {report['score_episodes']} episodes, "
-          f"{report['adapt_steps']} adaptation step(s){', deterministic' if report['deterministic'] else ''}")
+    print(
+        f"{report['env']} {report['algo']}, {report['checkpoint']} (iteration {report['iteration']}): "
+        f"{report['heldout_tasks']} held-out tasks x {report['score_episodes']} episodes, "
+        f"{report['adapt_steps']} adaptation step(s){', deterministic' if report['deterministic'] else ''}"
+    )
     print(f"{'K':>5}  {'pre-adaptation return':>26}  {'post-adaptation return':>26}")
     for r in report["results"]:
-        print(f"{r['adapt_rollouts']:>5}  {r['pre_return']:>14.3f} +- {r['pre_return_ci95']:<8.3f}  "
-              f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}")
+        print(
+            f"{r['adapt_rollouts']:>5}  {r['pre_return']:>14.3f} +- {r['pre_return_ci95']:<8.3f}  "
+            f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
     return 0

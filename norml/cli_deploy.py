@@ -52,10 +52,17 @@ def add_parsers(sub) -> None:
     rollout.add_argument("--task", required=True, metavar="VALUE", help="the task, in the env's units")
     rollout.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes (default 5)")
     rollout.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
-    rollout.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint of a run directory (default: the latest)")
+    rollout.add_argument(
+        "--checkpoint", type=int, metavar="STEP", help="checkpoint of a run directory (default: the latest)"
+    )
     mode = rollout.add_mutually_exclusive_group()
-    mode.add_argument("--deterministic", dest="deterministic", action="store_true", default=True,
-                      help="act with the mean action (the default)")
+    mode.add_argument(
+        "--deterministic",
+        dest="deterministic",
+        action="store_true",
+        default=True,
+        help="act with the mean action (the default)",
+    )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions")
 
 
@@ -81,7 +88,9 @@ def read_transitions(path: str | Path) -> dict:
     try:
         with np.load(path, allow_pickle=False) as data:
             if not hasattr(data, "files"):
-                raise DeployError(f"transitions file {str(path)!r} is a single .npy array, not an .npz archive of named arrays")
+                raise DeployError(
+                    f"transitions file {str(path)!r} is a single .npy array, not an .npz archive of named arrays"
+                )
             names = list(data.files)
             missing = [k for k in TRANSITION_KEYS if k not in names]
             if missing:
@@ -195,4 +204,3 @@ def run_rollout(args) -> int:
     ci = f" +- {half_width:.4f} (95 % CI)" if math.isfinite(half_width) else ""
     print(f"mean return over {len(returns)} episode(s): {mean:.4f}{ci}")
     return 0
-

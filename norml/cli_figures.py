@@ -21,8 +21,12 @@ def add_parsers(sub) -> None:
     )
     figures.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories or folders of runs")
     figures.add_argument("--out", required=True, metavar="FIGDIR", help="output folder (created if missing)")
-    figures.add_argument("--rollout-counts", default="1,2,5,10,25,50", metavar="K,K,...",
-                         help="adaptation rollouts of the rollout-count figure (default 1,2,5,10,25,50)")
+    figures.add_argument(
+        "--rollout-counts",
+        default="1,2,5,10,25,50",
+        metavar="K,K,...",
+        help="adaptation rollouts of the rollout-count figure (default 1,2,5,10,25,50)",
+    )
     figures.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the evaluation rollouts (default 0)")
     claims = sub.add_parser(
         "claims",
@@ -45,14 +49,18 @@ def run_figures(args) -> int:
     try:
         counts = tuple(int(k) for k in args.rollout_counts.split(","))
     except ValueError:
-        raise CliError(f"--rollout-counts must be a comma-separated list of integers, got {args.rollout_counts!r}") from None
+        raise CliError(
+            f"--rollout-counts must be a comma-separated list of integers, got {args.rollout_counts!r}"
+        ) from None
     if not counts or min(counts) < 1:
         raise CliError(f"--rollout-counts must be integers >= 1, got {args.rollout_counts!r}")
     try:
         result = make_figures(args.run_dirs, args.out, counts, args.seed, log=print)
     except FiguresError as exc:
         raise CliError(str(exc)) from None
-    print(f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} (see report.md, summary.json)")
+    print(
+        f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} (see report.md, summary.json)"
+    )
     for name, files in result["figures"].items():
         print(f"  {name}: {', '.join(files)}")
     for line in result["skipped"]:

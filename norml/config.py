@@ -203,7 +203,9 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"config file {str(path)!r} is not valid {'TOML' if path.suffix == '.toml' else 'JSON'}: {exc}") from None
+        raise ConfigError(
+            f"config file {str(path)!r} is not valid {'TOML' if path.suffix == '.toml' else 'JSON'}: {exc}"
+        ) from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {str(path)!r} must hold an object of field: value pairs")
     for key in data:
@@ -222,7 +224,15 @@ def validate(config: TrainConfig) -> TrainConfig:
 
     need(config.env in ENV_NAMES, f"unknown env {config.env!r}; choose one of: {', '.join(ENV_NAMES)}")
     need(config.algo in ALGORITHMS, f"unknown algorithm {config.algo!r}; choose one of: {', '.join(ALGORITHM_NAMES)}")
-    for name in ("iterations", "num_tasks", "rollouts_per_task", "horizon", "ppo_epochs", "ppo_minibatches", "iterations_per_call"):
+    for name in (
+        "iterations",
+        "num_tasks",
+        "rollouts_per_task",
+        "horizon",
+        "ppo_epochs",
+        "ppo_minibatches",
+        "iterations_per_call",
+    ):
         need(getattr(config, name) >= 1, f"{name} must be >= 1, got {getattr(config, name)}")
     need(config.seed >= 0, f"seed must be >= 0, got {config.seed}")
     for name in ("eval_every", "checkpoint_every", "keep_checkpoints", "profile_every"):
@@ -242,7 +252,10 @@ def validate(config: TrainConfig) -> TrainConfig:
     need(0 <= config.adam_b1 < 1 and 0 <= config.adam_b2 < 1, "adam_b1 and adam_b2 must be in [0, 1)")
     need(config.adam_eps > 0, f"adam_eps must be > 0, got {config.adam_eps}")
     need(all(h >= 1 for h in config.policy_hidden), f"policy_hidden sizes must be >= 1, got {config.policy_hidden}")
-    need(all(h >= 1 for h in config.advantage_hidden), f"advantage_hidden sizes must be >= 1, got {config.advantage_hidden}")
+    need(
+        all(h >= 1 for h in config.advantage_hidden),
+        f"advantage_hidden sizes must be >= 1, got {config.advantage_hidden}",
+    )
     need(
         config.num_tasks % config.ppo_minibatches == 0,
         f"ppo_minibatches ({config.ppo_minibatches}) must divide num_tasks ({config.num_tasks})",

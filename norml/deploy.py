@@ -73,7 +73,9 @@ class AdaptedPolicy:
     (as during training); clip it yourself for an actuator that does not.
     """
 
-    def __init__(self, config: TrainConfig, params, *, adapted: bool, source: dict | None = None, seed: int | None = None):
+    def __init__(
+        self, config: TrainConfig, params, *, adapted: bool, source: dict | None = None, seed: int | None = None
+    ):
         self.config = config
         self.learner = MetaLearner.from_config(config)
         # acting is one small network per observation: on the CPU it is fastest, on any machine
@@ -104,7 +106,9 @@ class AdaptedPolicy:
         """
         x = _numeric(observation, "observation")
         if x.shape[-1:] != (self.observation_size,) or x.ndim not in (1, 2):
-            raise DeployError(f"observation must have shape ({self.observation_size},) or (B, {self.observation_size}), got {x.shape}")
+            raise DeployError(
+                f"observation must have shape ({self.observation_size},) or (B, {self.observation_size}), got {x.shape}"
+            )
         if not np.all(np.isfinite(x)):
             raise DeployError("observation has non-finite values")
         x = x.astype(_FLOAT)
@@ -112,7 +116,11 @@ class AdaptedPolicy:
         if deterministic:
             noise = np.zeros(shape, _FLOAT)
         else:
-            gen = rng if isinstance(rng, np.random.Generator) else (self._rng if rng is None else np.random.default_rng(rng))
+            gen = (
+                rng
+                if isinstance(rng, np.random.Generator)
+                else (self._rng if rng is None else np.random.default_rng(rng))
+            )
             noise = gen.standard_normal(shape).astype(_FLOAT)
         return np.asarray(self._act(self.params, x, noise))
 
@@ -174,7 +182,9 @@ class AdaptedPolicy:
         if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
             raise DeployError(f"{where}: {POLICY_META} is not an adapted-policy file")
         if meta.get("format_version") != POLICY_FORMAT_VERSION:
-            raise DeployError(f"{where} has format {meta.get('format_version')!r}; this norml reads format {POLICY_FORMAT_VERSION}")
+            raise DeployError(
+                f"{where} has format {meta.get('format_version')!r}; this norml reads format {POLICY_FORMAT_VERSION}"
+            )
         try:
             config = validate(apply_overrides(TrainConfig(), meta["config"]))
         except (KeyError, TypeError, ValueError) as exc:
@@ -302,7 +312,9 @@ class Agent:
         """One inner step of the algorithm from recorded transitions (see the module docstring)."""
         algo = self.learner.algorithm
         if rewards is not None and not algo.needs_rewards_to_adapt:
-            why = "it does not adapt" if not algo.adapts else "it adapts from (s, a, s') only, with its learned advantage"
+            why = (
+                "it does not adapt" if not algo.adapts else "it adapts from (s, a, s') only, with its learned advantage"
+            )
             raise DeployError(f"rewards are not used by {algo.name} ({why}); call adapt without rewards=")
         if rewards is None and algo.needs_rewards_to_adapt:
             raise DeployError(

@@ -32,10 +32,16 @@ def evaluate_run(
     from norml.training import checkpoint
 
     run_dir = Path(run_dir)
-    path = (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(checkpoint_step)) if checkpoint_step is not None else checkpoint.latest_dir(run_dir)
+    path = (
+        (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(checkpoint_step))
+        if checkpoint_step is not None
+        else checkpoint.latest_dir(run_dir)
+    )
     if not path.is_dir():
         steps = checkpoint.available(run_dir)
-        raise checkpoint.CheckpointError(f"no checkpoint at step {checkpoint_step} in {str(run_dir)!r}; available: {steps}")
+        raise checkpoint.CheckpointError(
+            f"no checkpoint at step {checkpoint_step} in {str(run_dir)!r}; available: {steps}"
+        )
     state, config = checkpoint.load(path)
     learner = MetaLearner.from_config(config)
     n = num_tasks or config.eval_tasks
@@ -47,10 +53,25 @@ def evaluate_run(
         out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(seed), k)))
         pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
         post, post_hw = per_task_mean_and_ci(out["post_returns"])
-        rows.append({"adapt_rollouts": k, "pre_return": pre, "pre_return_ci95": pre_hw,
-                     "post_return": post, "post_return_ci95": post_hw})
+        rows.append(
+            {
+                "adapt_rollouts": k,
+                "pre_return": pre,
+                "pre_return_ci95": pre_hw,
+                "post_return": post,
+                "post_return_ci95": post_hw,
+            }
+        )
     return {
-        "run_dir": str(run_dir), "checkpoint": path.name, "iteration": int(state.iteration),
-        "env": config.env, "algo": config.algo, "heldout_tasks": n, "score_episodes": e,
-        "adapt_steps": adapt_steps, "deterministic": deterministic, "seed": seed, "results": rows,
+        "run_dir": str(run_dir),
+        "checkpoint": path.name,
+        "iteration": int(state.iteration),
+        "env": config.env,
+        "algo": config.algo,
+        "heldout_tasks": n,
+        "score_episodes": e,
+        "adapt_steps": adapt_steps,
+        "deterministic": deterministic,
+        "seed": seed,
+        "results": rows,
     }

@@ -39,15 +39,35 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment("fig3b", "Fig. 3b: learned advantage, shaped reward", "point-shaped", ("norml",), (0,), _KEEP_ALL),
         Experiment("fig3c", "Fig. 3c: point agent, sparse reward, learning curves", "point-sparse", ALL),
         Experiment("fig3d", "Fig. 3d: learned advantage, sparse reward", "point-sparse", ("norml",), (0,), _KEEP_ALL),
-        Experiment("fig4", "Fig. 4: trajectories of NoRML with and without offset", "point-shaped", ("norml", "maml-laf"), (0,)),
+        Experiment(
+            "fig4", "Fig. 4: trajectories of NoRML with and without offset", "point-shaped", ("norml", "maml-laf"), (0,)
+        ),
         Experiment("fig5b", "Fig. 5b: cartpole with sensor bias, learning curves", "cartpole-sensor", ALL),
-        Experiment("fig5b-reference", "Fig. 5b with the reference's observation (velocities read as constant -1)",
-                   "cartpole-sensor", ALL, overrides=_REFERENCE_OBSERVATION),
-        Experiment("fig5b-dr-table", "Fig. 5b's DR with the hyperparameter table's values (beta 2e-4, log-std -4.0)",
-                   "cartpole-sensor", ("dr",), overrides={"outer_lr": 2e-4, "log_std_init": -4.0}),
+        Experiment(
+            "fig5b-reference",
+            "Fig. 5b with the reference's observation (velocities read as constant -1)",
+            "cartpole-sensor",
+            ALL,
+            overrides=_REFERENCE_OBSERVATION,
+        ),
+        Experiment(
+            "fig5b-dr-table",
+            "Fig. 5b's DR with the hyperparameter table's values (beta 2e-4, log-std -4.0)",
+            "cartpole-sensor",
+            ("dr",),
+            overrides={"outer_lr": 2e-4, "log_std_init": -4.0},
+        ),
         Experiment("fig6a", "Fig. 6a: half cheetah with swapped hips, learning curves", "halfcheetah-motor", ALL),
-        Experiment("fig6b", "Fig. 6b: half cheetah pitch, fine-tuned NoRML vs DR", "halfcheetah-motor", ("norml", "dr"), (0,)),
-        Experiment("fig7", "Fig. 7: half cheetah, post-update return vs adaptation rollouts", "halfcheetah-motor", ("norml", "maml"), (0,)),
+        Experiment(
+            "fig6b", "Fig. 6b: half cheetah pitch, fine-tuned NoRML vs DR", "halfcheetah-motor", ("norml", "dr"), (0,)
+        ),
+        Experiment(
+            "fig7",
+            "Fig. 7: half cheetah, post-update return vs adaptation rollouts",
+            "halfcheetah-motor",
+            ("norml", "maml"),
+            (0,),
+        ),
     )
 }
 
@@ -71,8 +91,12 @@ def _state_of(out: Path, seeds: tuple[int, ...], iterations: int) -> str:
 
 
 def run_experiment(
-    name: str, out_dir: str | Path | None = None, iterations: int | None = None, log: Callable[[str], None] = print,
-    overrides: dict[str, Any] | None = None, seeds: tuple[int, ...] | None = None,
+    name: str,
+    out_dir: str | Path | None = None,
+    iterations: int | None = None,
+    log: Callable[[str], None] = print,
+    overrides: dict[str, Any] | None = None,
+    seeds: tuple[int, ...] | None = None,
 ) -> dict:
     """Train what experiment `name` needs (resuming what exists) and draw its figures.
 
@@ -98,7 +122,9 @@ def run_experiment(
         if state == "done":
             log(f"{algo}: done ({len(seeds)} seeds), skipped")
             continue
-        log(f"{algo}: {'resuming' if state == 'resume' else 'training'} {len(seeds)} seed(s) x {config.iterations} iterations")
+        log(
+            f"{algo}: {'resuming' if state == 'resume' else 'training'} {len(seeds)} seed(s) x {config.iterations} iterations"
+        )
         # an interrupted start with no checkpoint yet is begun anew (force)
         train_seeds(config, list(seeds), target, force=state == "restart", resume=state == "resume")
     figures = make_figures([out], out / "figures", log=log)

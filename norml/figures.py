@@ -47,7 +47,13 @@ TRAJECTORIES = 10
 POINT_ENVS = ("point-shaped", "point-sparse")
 PITCH_ENVS = ("halfcheetah-motor",)
 ALGO_ORDER = ("norml", "maml-laf", "maml-offset", "maml", "dr")
-COLORS = {"norml": "tab:red", "maml-laf": "tab:orange", "maml-offset": "tab:purple", "maml": "tab:blue", "dr": "tab:green"}
+COLORS = {
+    "norml": "tab:red",
+    "maml-laf": "tab:orange",
+    "maml-offset": "tab:purple",
+    "maml": "tab:blue",
+    "dr": "tab:green",
+}
 BAND = "95 % percentile bootstrap of the mean over seeds (none for one seed)"
 
 
@@ -97,7 +103,7 @@ def load_run(path: str | Path) -> Run:
     except json.JSONDecodeError as exc:
         raise FiguresError(f"run {str(path)!r}: config.json is not valid JSON ({exc})") from None
     if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
-        raise FiguresError(f"run {str(path)!r}: config.json has no \"config\" object")
+        raise FiguresError(f'run {str(path)!r}: config.json has no "config" object')
     try:
         config = validate(apply_overrides(TrainConfig(), meta["config"]))
     except (ConfigError, ValueError) as exc:
@@ -118,7 +124,7 @@ def load_run(path: str | Path) -> Run:
                 break  # a last line cut by a crash: the rows before it stand
             raise FiguresError(f"run {str(path)!r}: metrics.jsonl line {number} is not valid JSON") from None
         if not isinstance(row, dict) or not isinstance(row.get("iteration"), int):
-            raise FiguresError(f"run {str(path)!r}: metrics.jsonl line {number} has no integer \"iteration\"")
+            raise FiguresError(f'run {str(path)!r}: metrics.jsonl line {number} has no integer "iteration"')
         rows.append(row)
     return Run(path, config, rows)
 
@@ -164,7 +170,10 @@ def group_runs(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
         groups.setdefault((run.env, run.algo), []).append(run)
-    return {k: sorted(v, key=lambda r: (r.seed, str(r.path))) for k, v in sorted(groups.items(), key=lambda kv: (kv[0][0], _algo_key(kv[0][1])))}
+    return {
+        k: sorted(v, key=lambda r: (r.seed, str(r.path)))
+        for k, v in sorted(groups.items(), key=lambda kv: (kv[0][0], _algo_key(kv[0][1])))
+    }
 
 
 # ---------------------------------------------------------------------------------- helpers
@@ -217,7 +226,11 @@ def _load_checkpoint(run: Run, step: int | None = None):
     from norml.training import checkpoint
 
     try:
-        path = checkpoint.latest_dir(run.path) if step is None else run.path / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step)
+        path = (
+            checkpoint.latest_dir(run.path)
+            if step is None
+            else run.path / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step)
+        )
         state, _ = checkpoint.load(path, run.config)
     except checkpoint.CheckpointError as exc:
         raise FiguresError(str(exc)) from None
@@ -268,8 +281,13 @@ def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
         key = "eval_post_return" if held_out else "post_return"
         series = []
         for r in runs:
-            series.append({row["iteration"]: float(row[key]) for row in r.metrics
-                           if isinstance(row.get(key), (int, float)) and math.isfinite(row[key])})
+            series.append(
+                {
+                    row["iteration"]: float(row[key])
+                    for row in r.metrics
+                    if isinstance(row.get(key), (int, float)) and math.isfinite(row[key])
+                }
+            )
         iterations = sorted(set.intersection(*(set(s) for s in series)))
         per_seed = [[s[i] for i in iterations] for s in series]
         means, low, high = _band(per_seed) if iterations else ([], None, None)
@@ -333,16 +351,27 @@ def advantage_data(run: Run, learners: _Learners, max_checkpoints: int = MAX_ADV
     for step in steps:
         state, iteration = _load_checkpoint(run, step)
         values = np.asarray(jax.device_get(compute(state.params, transitions)), np.float64)
-        curves.append({"iteration": iteration, "advantage": values.tolist(),
-                       "argmax_deg": float(degrees[int(np.argmax(values))]),
-                       "a0_minus_a180": float(values[_angle_index(0)] - values[_angle_index(180)]),
-                       "min": float(values.min()), "max": float(values.max())})
+        curves.append(
+            {
+                "iteration": iteration,
+                "advantage": values.tolist(),
+                "argmax_deg": float(degrees[int(np.argmax(values))]),
+                "a0_minus_a180": float(values[_angle_index(0)] - values[_angle_index(180)]),
+                "min": float(values.min()),
+                "max": float(values.max()),
+            }
+        )
     return {
-        "run": str(run.path), "algo": run.algo, "seed": run.seed, "env": run.env,
+        "run": str(run.path),
+        "algo": run.algo,
+        "seed": run.seed,
+        "env": run.env,
         "omega_deg": degrees.tolist(),
-        "state": [0.0, 0.0], "task_rotation": 0.0,
+        "state": [0.0, 0.0],
+        "task_rotation": 0.0,
         "next_state": np.asarray(transitions.next_observations).tolist(),
-        "available_checkpoints": available, "checkpoints": curves,
+        "available_checkpoints": available,
+        "checkpoints": curves,
     }
 
 
@@ -401,8 +430,16 @@ def trajectory_data(run: Run, learners: _Learners, seed: int, count: int = TRAJE
             "final_distance": np.linalg.norm(finals - np.asarray(GOAL), axis=-1).tolist(),
             "final_spread": float(np.linalg.norm(finals - finals.mean(0), axis=-1).mean()),
         }
-    return {"run": str(run.path), "algo": run.algo, "seed": run.seed, "env": run.env, "iteration": iteration,
-            "task_rotation": 0.0, "adapt_rollouts": k, "panels": panels}
+    return {
+        "run": str(run.path),
+        "algo": run.algo,
+        "seed": run.seed,
+        "env": run.env,
+        "iteration": iteration,
+        "task_rotation": 0.0,
+        "adapt_rollouts": k,
+        "panels": panels,
+    }
 
 
 def pitch_data(run: Run, learners: _Learners, seed: int) -> dict:
@@ -427,14 +464,25 @@ def pitch_data(run: Run, learners: _Learners, seed: int) -> dict:
 
     pitch, valid, returns = jax.device_get(learners.get(c, "pitch", build)(state.params, jax.random.key(seed)))
     values = np.asarray(pitch, np.float64)[np.asarray(valid)]
-    return {"run": str(run.path), "algo": run.algo, "seed": run.seed, "env": run.env, "iteration": iteration,
-            "tasks": c.eval_tasks, "rollouts_per_task": c.rollouts_per_task, "pitch": values.tolist(),
-            "mean": float(values.mean()), "std": float(values.std()),
-            "percentiles": {str(q): float(np.percentile(values, q)) for q in (5, 25, 50, 75, 95)},
-            "mean_return": float(np.mean(returns))}
+    return {
+        "run": str(run.path),
+        "algo": run.algo,
+        "seed": run.seed,
+        "env": run.env,
+        "iteration": iteration,
+        "tasks": c.eval_tasks,
+        "rollouts_per_task": c.rollouts_per_task,
+        "pitch": values.tolist(),
+        "mean": float(values.mean()),
+        "std": float(values.std()),
+        "percentiles": {str(q): float(np.percentile(values, q)) for q in (5, 25, 50, 75, 95)},
+        "mean_return": float(np.mean(returns)),
+    }
 
 
-def rollout_count_data(env: str, groups: dict[str, list[Run]], learners: _Learners, counts: tuple[int, ...], seed: int) -> dict:
+def rollout_count_data(
+    env: str, groups: dict[str, list[Run]], learners: _Learners, counts: tuple[int, ...], seed: int
+) -> dict:
     """Per algorithm and K: post-update (and pre-update) held-out return from the latest checkpoints.
     Mean over seeds with the 95 % percentile-bootstrap band of the mean over seeds (post_band_low,
     post_band_high: None for one seed)."""
@@ -450,24 +498,47 @@ def rollout_count_data(env: str, groups: dict[str, list[Run]], learners: _Learne
             tasks = learners.learner(c).env.heldout_tasks(c.eval_tasks)
             post_row, pre_row = [], []
             for k in counts:
-                fn = learners.get(c, ("evaluate", k), lambda l, k=k, tasks=tasks: jax.jit(
-                    lambda p, key: l.evaluate(p, tasks, key, k, l.config.rollouts_per_task)))
+                fn = learners.get(
+                    c,
+                    ("evaluate", k),
+                    lambda l, k=k, tasks=tasks: jax.jit(
+                        lambda p, key: l.evaluate(p, tasks, key, k, l.config.rollouts_per_task)
+                    ),
+                )
                 out = jax.device_get(fn(state.params, jax.random.fold_in(jax.random.key(seed), k)))
                 post_row.append(float(np.mean(out["post_returns"])))
                 pre_row.append(float(np.mean(out["pre_returns"])))
             per_seed_post.append(post_row)
             per_seed_pre.append(pre_row)
-            used.append({"run": str(run.path), "seed": run.seed, "iteration": iteration,
-                         "heldout_tasks": c.eval_tasks, "score_episodes": c.rollouts_per_task})
+            used.append(
+                {
+                    "run": str(run.path),
+                    "seed": run.seed,
+                    "iteration": iteration,
+                    "heldout_tasks": c.eval_tasks,
+                    "score_episodes": c.rollouts_per_task,
+                }
+            )
         means, low, high = _band(per_seed_post)
         algorithms[algo] = {
-            "label": paper_name(algo), "runs": used, "seeds": [r.seed for r in runs],
+            "label": paper_name(algo),
+            "runs": used,
+            "seeds": [r.seed for r in runs],
             "band": BAND if len(runs) >= 2 else "none (one seed)",
-            "post_mean": means, "post_band_low": low, "post_band_high": high,
+            "post_mean": means,
+            "post_band_low": low,
+            "post_band_high": high,
             "pre_mean": np.mean(per_seed_pre, axis=0).tolist(),
-            "per_seed_post": per_seed_post, "per_seed_pre": per_seed_pre,
+            "per_seed_post": per_seed_post,
+            "per_seed_pre": per_seed_pre,
         }
-    return {"figure": "rollout_counts", "env": env, "rollout_counts": list(counts), "seed": seed, "algorithms": algorithms}
+    return {
+        "figure": "rollout_counts",
+        "env": env,
+        "rollout_counts": list(counts),
+        "seed": seed,
+        "algorithms": algorithms,
+    }
 
 
 # ---------------------------------------------------------------------------------- drawing
@@ -521,8 +592,13 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
         # Cartesian, not the paper's polar radius = A: a polar radius cannot show A < 0 truthfully
         ax.axhline(0.0, color="black", lw=0.8)
         for j, c in enumerate(d["checkpoints"]):
-            ax.plot(d["omega_deg"], c["advantage"], color=cmap(j / max(len(d["checkpoints"]) - 1, 1)), lw=1.3,
-                    label=f"iter {c['iteration']}")
+            ax.plot(
+                d["omega_deg"],
+                c["advantage"],
+                color=cmap(j / max(len(d["checkpoints"]) - 1, 1)),
+                lw=1.3,
+                label=f"iter {c['iteration']}",
+            )
         ax.set_xlim(0, 360)
         ax.set_xticks(range(0, 361, 90))
         ax.set_xlabel("action angle w (degrees)", fontsize=8)
@@ -531,8 +607,11 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    fig.suptitle(f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s') against w, phi = 0 "
-                 "(Cartesian; black line: A = 0)", fontsize=10)
+    fig.suptitle(
+        f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s') against w, phi = 0 "
+        "(Cartesian; black line: A = 0)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, out, name)
 
@@ -572,7 +651,9 @@ def draw_pitch(data: dict, out: Path, name: str) -> list[str]:
     edges = np.asarray(data["bin_edges"])
     for algo, d in data["algorithms"].items():
         label = ("fine-tuned " if algo != "dr" else "") + paper_name(algo)
-        ax.hist(d["pitch"], bins=edges, density=True, histtype="stepfilled", alpha=0.4, color=COLORS.get(algo), label=label)
+        ax.hist(
+            d["pitch"], bins=edges, density=True, histtype="stepfilled", alpha=0.4, color=COLORS.get(algo), label=label
+        )
     ax.set_xlabel("body pitch (rad)")
     ax.set_ylabel("density")
     ax.set_title(f"{data['env']}: pitch distribution")
@@ -586,8 +667,20 @@ def draw_rollout_counts(data: dict, out: Path, name: str) -> list[str]:
     x = np.asarray(data["rollout_counts"])
     for algo, d in data["algorithms"].items():
         mean = np.asarray(d["post_mean"], float)
-        band = None if d["post_band_low"] is None else [mean - np.asarray(d["post_band_low"]), np.asarray(d["post_band_high"]) - mean]
-        ax.errorbar(x, mean, yerr=band, color=COLORS.get(algo), marker="o", capsize=3, label=f"{d['label']} (n={len(d['seeds'])})")
+        band = (
+            None
+            if d["post_band_low"] is None
+            else [mean - np.asarray(d["post_band_low"]), np.asarray(d["post_band_high"]) - mean]
+        )
+        ax.errorbar(
+            x,
+            mean,
+            yerr=band,
+            color=COLORS.get(algo),
+            marker="o",
+            capsize=3,
+            label=f"{d['label']} (n={len(d['seeds'])})",
+        )
     ax.set_xscale("log")
     ax.xaxis.set_minor_locator(plt.NullLocator())
     ax.set_xticks(x)
@@ -637,10 +730,21 @@ def make_figures(
     figures: dict[str, list[str]] = {}
     skipped: list[str] = []
     report = ["# norml figures", "", f"{len(runs)} run(s); evaluation seed {seed}.", ""]
-    report += markdown_table(["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
-                     [[f"`{r.path}`", r.env, r.algo, str(r.seed), str(r.metrics[-1]["iteration"] if r.metrics else 0),
-                       fmt((final_held_out(r.metrics) or (None, None))[1]),
-                       "yes" if _has_checkpoint(r) else "no"] for r in runs])
+    report += markdown_table(
+        ["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
+        [
+            [
+                f"`{r.path}`",
+                r.env,
+                r.algo,
+                str(r.seed),
+                str(r.metrics[-1]["iteration"] if r.metrics else 0),
+                fmt((final_held_out(r.metrics) or (None, None))[1]),
+                "yes" if _has_checkpoint(r) else "no",
+            ]
+            for r in runs
+        ],
+    )
     report.append("")
 
     # ---- final returns over seeds
@@ -662,12 +766,20 @@ def make_figures(
         figures[name] = files
         report += [f"### {env}", "", f"![{name}]({name}.png) (data: `{name}.json`)", ""]
         for algo, d in data["algorithms"].items():
-            where = "held-out eval_post_return" if d["held_out"] else "**training post_return (some seed has no evaluation rows)**"
+            where = (
+                "held-out eval_post_return"
+                if d["held_out"]
+                else "**training post_return (some seed has no evaluation rows)**"
+            )
             report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, {where}:")
             report.append("")
-            report += markdown_table(["iteration", "mean", "95 % band low", "95 % band high"],
-                                     [[str(i), fmt(m)] + _band_cells(d["band_low"], d["band_high"], j)
-                                      for j, (i, m) in enumerate(zip(d["iterations"], d["mean"]))])
+            report += markdown_table(
+                ["iteration", "mean", "95 % band low", "95 % band high"],
+                [
+                    [str(i), fmt(m)] + _band_cells(d["band_low"], d["band_high"], j)
+                    for j, (i, m) in enumerate(zip(d["iterations"], d["mean"]))
+                ],
+            )
             report.append("")
 
     # ---- learned advantage
@@ -691,19 +803,40 @@ def make_figures(
         runs_data = [advantage_data(r, learners) for r in usable]
         data = {"figure": "advantage", "env": env, "runs": runs_data}
         figures[name] = draw_advantage(runs_data, env, out, name) + [_write_json(out, name, data)]
-        report += [f"### {env}", "", f"![{name}]({name}.png) (data: `{name}.json`; A_psi at s = (0, 0), "
-                   f"a = (cos w, sin w), s' = clip(s + a), for w = 0..359 degrees)", ""]
+        report += [
+            f"### {env}",
+            "",
+            f"![{name}]({name}.png) (data: `{name}.json`; A_psi at s = (0, 0), "
+            f"a = (cos w, sin w), s' = clip(s + a), for w = 0..359 degrees)",
+            "",
+        ]
         for d in runs_data:
             if len(d["available_checkpoints"]) < 2:
-                report.append(f"- {paper_name(d['algo'])} seed {d['seed']}: only checkpoint(s) {d['available_checkpoints']}; "
-                              "train with keep_checkpoints=0 to keep every checkpoint")
+                report.append(
+                    f"- {paper_name(d['algo'])} seed {d['seed']}: only checkpoint(s) {d['available_checkpoints']}; "
+                    "train with keep_checkpoints=0 to keep every checkpoint"
+                )
             report.append(f"{paper_name(d['algo'])} seed {d['seed']}:")
             report.append("")
-            report += markdown_table(["iteration", "A at 0 deg", "A at 90 deg", "A at 180 deg", "A at 270 deg", "argmax (deg)",
-                                      "A(0 deg) - A(180 deg)", "min", "max"],
-                                     [[str(c["iteration"])] + [fmt(c["advantage"][_angle_index(a)]) for a in (0, 90, 180, 270)]
-                                      + [fmt(c["argmax_deg"], 0), fmt(c["a0_minus_a180"]), fmt(c["min"]), fmt(c["max"])]
-                                      for c in d["checkpoints"]])
+            report += markdown_table(
+                [
+                    "iteration",
+                    "A at 0 deg",
+                    "A at 90 deg",
+                    "A at 180 deg",
+                    "A at 270 deg",
+                    "argmax (deg)",
+                    "A(0 deg) - A(180 deg)",
+                    "min",
+                    "max",
+                ],
+                [
+                    [str(c["iteration"])]
+                    + [fmt(c["advantage"][_angle_index(a)]) for a in (0, 90, 180, 270)]
+                    + [fmt(c["argmax_deg"], 0), fmt(c["a0_minus_a180"]), fmt(c["min"]), fmt(c["max"])]
+                    for c in d["checkpoints"]
+                ],
+            )
             report.append("")
     if not any_advantage:
         _skip(skipped, report, "advantage", "no point-agent runs with a learned advantage (norml, maml-laf)")
@@ -724,16 +857,30 @@ def make_figures(
         runs_data = [trajectory_data(r, learners, seed) for r in chosen]
         data = {"figure": "trajectories", "env": env, "seed": seed, "runs": runs_data}
         figures[name] = draw_trajectories(runs_data, env, out, name) + [_write_json(out, name, data)]
-        report += [f"### {env}", "", f"![{name}]({name}.png) (data: `{name}.json`; {TRAJECTORIES} rollouts each on phi = 0; "
-                   "fine-tuned from K = rollouts_per_task rollouts of the meta-policy; the lowest seed of each algorithm)", ""]
+        report += [
+            f"### {env}",
+            "",
+            f"![{name}]({name}.png) (data: `{name}.json`; {TRAJECTORIES} rollouts each on phi = 0; "
+            "fine-tuned from K = rollouts_per_task rollouts of the meta-policy; the lowest seed of each algorithm)",
+            "",
+        ]
         if missing:
             report += [f"- no {', '.join(missing)} run with checkpoints: that row is missing", ""]
         rows = []
         for d in runs_data:
             for panel, p in d["panels"].items():
-                rows.append([f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})", PANEL_TITLES[panel],
-                             fmt(float(np.mean(p["returns"]))), fmt(float(np.mean(p["final_distance"]))), fmt(p["final_spread"])])
-        report += markdown_table(["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows)
+                rows.append(
+                    [
+                        f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})",
+                        PANEL_TITLES[panel],
+                        fmt(float(np.mean(p["returns"]))),
+                        fmt(float(np.mean(p["final_distance"]))),
+                        fmt(p["final_spread"]),
+                    ]
+                )
+        report += markdown_table(
+            ["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows
+        )
         report.append("")
     if not any_trajectories:
         _skip(skipped, report, "trajectories", "no point-agent norml or maml-laf runs with checkpoints")
@@ -758,14 +905,31 @@ def make_figures(
             d["histogram"] = np.histogram(d["pitch"], bins=edges)[0].tolist()
         data = {"figure": "pitch", "env": env, "seed": seed, "bin_edges": edges.tolist(), "algorithms": per_algo}
         figures[name] = draw_pitch(data, out, name) + [_write_json(out, name, data)]
-        report += [f"### {env}", "", f"![{name}]({name}.png) (data: `{name}.json`; info[\"pitch\"] at every step of the "
-                   "adapted policies' rollouts on the held-out tasks; the lowest seed of each algorithm)", ""]
+        report += [
+            f"### {env}",
+            "",
+            f'![{name}]({name}.png) (data: `{name}.json`; info["pitch"] at every step of the '
+            "adapted policies' rollouts on the held-out tasks; the lowest seed of each algorithm)",
+            "",
+        ]
         if len(chosen) < 2:
             report += [f"- no {'dr' if 'norml' in chosen else 'norml'} run with checkpoints: one distribution only", ""]
-        report += markdown_table(["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],
-                         [[f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})", str(len(d["pitch"])), fmt(d["mean"]),
-                           fmt(d["std"]), fmt(d["percentiles"]["5"]), fmt(d["percentiles"]["50"]), fmt(d["percentiles"]["95"]),
-                           fmt(d["mean_return"])] for d in per_algo.values()])
+        report += markdown_table(
+            ["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],
+            [
+                [
+                    f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})",
+                    str(len(d["pitch"])),
+                    fmt(d["mean"]),
+                    fmt(d["std"]),
+                    fmt(d["percentiles"]["5"]),
+                    fmt(d["percentiles"]["50"]),
+                    fmt(d["percentiles"]["95"]),
+                    fmt(d["mean_return"]),
+                ]
+                for d in per_algo.values()
+            ],
+        )
         report.append("")
     if not any_pitch:
         _skip(skipped, report, "pitch", "no half-cheetah norml or dr runs with checkpoints")
@@ -783,16 +947,25 @@ def make_figures(
         log(f"drawing {name} (K = {', '.join(map(str, rollout_counts))})")
         data = rollout_count_data(env, chosen, learners, tuple(rollout_counts), seed)
         figures[name] = draw_rollout_counts(data, out, name) + [_write_json(out, name, data)]
-        report += [f"### {env}", "", f"![{name}]({name}.png) (data: `{name}.json`; latest checkpoints, the run's held-out "
-                   "tasks, adapted from K rollouts of the meta-policy, scored over rollouts_per_task episodes)", ""]
+        report += [
+            f"### {env}",
+            "",
+            f"![{name}]({name}.png) (data: `{name}.json`; latest checkpoints, the run's held-out "
+            "tasks, adapted from K rollouts of the meta-policy, scored over rollouts_per_task episodes)",
+            "",
+        ]
         if len(chosen) < 2:
             report += [f"- no {'maml' if 'norml' in chosen else 'norml'} run with checkpoints: one curve only", ""]
         for algo, d in data["algorithms"].items():
             report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, band: {d['band']}:")
             report.append("")
-            report += markdown_table(["K", "pre-update mean", "post-update mean", "95 % band low", "95 % band high"],
-                                     [[str(k), fmt(p), fmt(m)] + _band_cells(d["post_band_low"], d["post_band_high"], j)
-                                      for j, (k, p, m) in enumerate(zip(data["rollout_counts"], d["pre_mean"], d["post_mean"]))])
+            report += markdown_table(
+                ["K", "pre-update mean", "post-update mean", "95 % band low", "95 % band high"],
+                [
+                    [str(k), fmt(p), fmt(m)] + _band_cells(d["post_band_low"], d["post_band_high"], j)
+                    for j, (k, p, m) in enumerate(zip(data["rollout_counts"], d["pre_mean"], d["post_mean"]))
+                ],
+            )
             report.append("")
     if not any_counts:
         _skip(skipped, report, "rollout_counts", "no norml or maml runs with checkpoints")

@@ -34,7 +34,10 @@ _DR = dict(inner_lr_init=0.0, inner_lr_type="fixed")
 # the reference's cheetah networks: a linear policy (14-100-6, identity), a 50-1 ReLU A_psi,
 # whitened baseline targets (the paper's 2x50 tanh: policy_hidden=50,50 policy_activation=tanh)
 _CHEETAH = dict(
-    policy_hidden=(100,), policy_activation="identity", advantage_hidden=(50,), advantage_activation="relu",
+    policy_hidden=(100,),
+    policy_activation="identity",
+    advantage_hidden=(50,),
+    advantage_activation="relu",
     whiten_baseline_targets=True,
 )
 
@@ -49,8 +52,12 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("point-shaped", "norml"): dict(**_inner(10.0, "fixed"), outer_lr=6e-3, log_std_init=-0.75),
     # no DR config in the reference: ours, with the MAML preset's beta
     ("point-shaped", "dr"): dict(**_DR, outer_lr=7e-3, log_std_init=-1.0),
-    ("point-sparse", "maml"): dict(**_BOUNDED_MEAN, **_inner(1e-4, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-1.25),
-    ("point-sparse", "maml-offset"): dict(**_BOUNDED_MEAN, **_inner(7.0, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-0.5),
+    ("point-sparse", "maml"): dict(
+        **_BOUNDED_MEAN, **_inner(1e-4, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-1.25
+    ),
+    ("point-sparse", "maml-offset"): dict(
+        **_BOUNDED_MEAN, **_inner(7.0, "per_parameter"), **_RATIO, outer_lr=2e-3, log_std_init=-0.5
+    ),
     ("point-sparse", "maml-laf"): dict(**_BOUNDED_MEAN, **_inner(2e-5, "fixed"), outer_lr=1e-3, log_std_init=-1.0),
     ("point-sparse", "norml"): dict(**_BOUNDED_MEAN, **_inner(9.0, "fixed"), outer_lr=2.6e-3, log_std_init=-0.6),
     ("point-sparse", "dr"): dict(**_BOUNDED_MEAN, **_DR, outer_lr=2e-3, log_std_init=-1.0),
@@ -58,12 +65,18 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # over 1000 iterations (seed 0) the table's values stay at post_return ~44, these reach ~498
     ("cartpole-sensor", "dr"): dict(**_DR, outer_lr=3.1e-3, log_std_init=-1.02),
     ("cartpole-sensor", "maml"): dict(**_inner(1e-2, "per_parameter"), **_RATIO, outer_lr=1e-2, log_std_init=-0.5),
-    ("cartpole-sensor", "maml-offset"): dict(**_inner(0.1, "per_parameter"), **_RATIO, outer_lr=4e-4, log_std_init=-3.5),
+    ("cartpole-sensor", "maml-offset"): dict(
+        **_inner(0.1, "per_parameter"), **_RATIO, outer_lr=4e-4, log_std_init=-3.5
+    ),
     ("cartpole-sensor", "maml-laf"): dict(**_inner(1e-5, "per_parameter"), outer_lr=3e-3, log_std_init=-0.5),
     ("cartpole-sensor", "norml"): dict(**_inner(7e-4, "per_parameter"), outer_lr=3e-4, log_std_init=-3.5),
     ("halfcheetah-motor", "dr"): dict(**_DR, **_CHEETAH, outer_lr=1.2e-3, log_std_init=-1.61),
-    ("halfcheetah-motor", "maml"): dict(**_inner(4.5e-4, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=8.7e-5, log_std_init=-1.17),
-    ("halfcheetah-motor", "maml-offset"): dict(**_inner(5e-5, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=1.5e-4, log_std_init=-0.8),
+    ("halfcheetah-motor", "maml"): dict(
+        **_inner(4.5e-4, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=8.7e-5, log_std_init=-1.17
+    ),
+    ("halfcheetah-motor", "maml-offset"): dict(
+        **_inner(5e-5, "per_parameter"), **_RATIO, **_CHEETAH, outer_lr=1.5e-4, log_std_init=-0.8
+    ),
     ("halfcheetah-motor", "maml-laf"): dict(**_inner(3e-5, "fixed"), **_CHEETAH, outer_lr=5e-4, log_std_init=-1.5),
     ("halfcheetah-motor", "norml"): dict(**_inner(3e-5, "fixed"), **_CHEETAH, outer_lr=5e-4, log_std_init=-1.9),
 }
@@ -72,21 +85,34 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # `--network` overlays on any preset: the paper's networks (section 5: 2 x 50 tanh policy with
 # one log-std per action dim, 2 x 50 ReLU A_psi) or the reference code's.
 _REFERENCE_POINT_NETWORKS = dict(
-    policy_hidden=(50, 50), policy_activation="tanh", advantage_hidden=(50, 50), advantage_activation="tanh",
+    policy_hidden=(50, 50),
+    policy_activation="tanh",
+    advantage_hidden=(50, 50),
+    advantage_activation="tanh",
     shared_log_std=True,
 )
 NETWORKS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
-        env: dict(policy_hidden=(50, 50), policy_activation="tanh", advantage_hidden=(50, 50),
-                  advantage_activation="relu", shared_log_std=False)
+        env: dict(
+            policy_hidden=(50, 50),
+            policy_activation="tanh",
+            advantage_hidden=(50, 50),
+            advantage_activation="relu",
+            shared_log_std=False,
+        )
         for env in ENV_DEFAULTS
     },
     "reference": {
         "point-shaped": _REFERENCE_POINT_NETWORKS,
         "point-sparse": _REFERENCE_POINT_NETWORKS,
         "cartpole-sensor": _REFERENCE_POINT_NETWORKS,
-        "halfcheetah-motor": dict(policy_hidden=(100,), policy_activation="identity", advantage_hidden=(50,),
-                                  advantage_activation="relu", shared_log_std=True),
+        "halfcheetah-motor": dict(
+            policy_hidden=(100,),
+            policy_activation="identity",
+            advantage_hidden=(50,),
+            advantage_activation="relu",
+            shared_log_std=True,
+        ),
     },
 }
 

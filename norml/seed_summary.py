@@ -21,7 +21,10 @@ SOURCE = "eval_post_return"
 # (the half cheetah) get no solve fraction.
 SOLVE_THRESHOLDS = {
     "point-sparse": (-2.0, "issue 10's target for the sparse point task"),
-    "point-shaped": (-1.0, "the paper, section 6: with the offset curves reach 'as high as -0.4', without it none above -1"),
+    "point-shaped": (
+        -1.0,
+        "the paper, section 6: with the offset curves reach 'as high as -0.4', without it none above -1",
+    ),
     "cartpole-sensor": (495.0, "500 is the maximum return (balanced for all 500 steps)"),
 }
 
@@ -56,15 +59,30 @@ def algorithm_summary(runs: list, threshold: float | None) -> dict:
     for run in runs:
         final = final_held_out(run.metrics)
         if final is None or not math.isfinite(final[1]):
-            left_out.append({"run": str(run.path), "seed": run.seed,
-                             "reason": "no held-out evaluation rows" if final is None else "non-finite final eval_post_return"})
+            left_out.append(
+                {
+                    "run": str(run.path),
+                    "seed": run.seed,
+                    "reason": "no held-out evaluation rows" if final is None else "non-finite final eval_post_return",
+                }
+            )
             continue
         seeds.append(run.seed)
         paths.append(str(run.path))
         iterations.append(final[0])
         finals.append(final[1])
-    out = {"seeds": seeds, "runs": paths, "iterations": iterations, "final_eval_post_return": finals, "left_out": left_out,
-           "mean": None, "iqm": None, "iqm_ci95": None, "solved": None, "solve_fraction": None}
+    out = {
+        "seeds": seeds,
+        "runs": paths,
+        "iterations": iterations,
+        "final_eval_post_return": finals,
+        "left_out": left_out,
+        "mean": None,
+        "iqm": None,
+        "iqm_ci95": None,
+        "solved": None,
+        "solve_fraction": None,
+    }
     if finals:
         out["mean"] = sum(finals) / len(finals)
         out["iqm"] = statistics.interquartile_mean(finals)
@@ -90,8 +108,18 @@ def env_summary(env: str, groups: dict[str, list], reference: str = "norml") -> 
         ci = None
         if len(x) >= 2 and len(y) >= 2:
             ci = statistics.probability_of_improvement_ci(x, y, CONFIDENCE, seed=BOOTSTRAP_SEED)
-        improvement[algo] = {"x": reference, "y": algo, "estimate": statistics.probability_of_improvement(x, y), "ci95": _interval(ci)}
-    return {"solve_threshold": threshold, "threshold_source": why, "algorithms": algorithms, "probability_of_improvement": improvement}
+        improvement[algo] = {
+            "x": reference,
+            "y": algo,
+            "estimate": statistics.probability_of_improvement(x, y),
+            "ci95": _interval(ci),
+        }
+    return {
+        "solve_threshold": threshold,
+        "threshold_source": why,
+        "algorithms": algorithms,
+        "probability_of_improvement": improvement,
+    }
 
 
 def summarize(by_env: dict[str, dict[str, list]]) -> dict:
@@ -99,8 +127,11 @@ def summarize(by_env: dict[str, dict[str, list]]) -> dict:
     return {
         "source": f"{SOURCE} of the last metrics.jsonl row that has it, per seed",
         "confidence": CONFIDENCE,
-        "bootstrap": {"method": "percentile interval; seeds resampled with replacement (stratified bootstrap, one task)",
-                      "resamples": statistics.DEFAULT_RESAMPLES, "seed": BOOTSTRAP_SEED},
+        "bootstrap": {
+            "method": "percentile interval; seeds resampled with replacement (stratified bootstrap, one task)",
+            "resamples": statistics.DEFAULT_RESAMPLES,
+            "seed": BOOTSTRAP_SEED,
+        },
         "iqm": "25 % trimmed mean (rliable): floor(n/4) values dropped at each end; the plain mean for n < 4",
         "envs": {env: env_summary(env, groups) for env, groups in by_env.items()},
     }
@@ -112,32 +143,69 @@ def _ci_text(ci: list[float] | None) -> str:
 
 def report_lines(summary: dict, label: dict[str, str]) -> list[str]:
     """report.md's section on final returns; `label` maps algo -> its name in the paper."""
-    lines = ["## Final held-out return per seed", "",
-             f"The {summary['source']}. IQM: {summary['iqm']}. 95 % CIs: {summary['bootstrap']['method']}, "
-             f"{summary['bootstrap']['resamples']} resamples (seed {summary['bootstrap']['seed']}). "
-             "P(X > Y): the chance that a seed of X ends above a seed of Y, ties counted half. "
-             "With 2-3 seeds a bootstrap interval takes few distinct values and understates the uncertainty. "
-             "The same numbers are in `summary.json`.", ""]
+    lines = [
+        "## Final held-out return per seed",
+        "",
+        f"The {summary['source']}. IQM: {summary['iqm']}. 95 % CIs: {summary['bootstrap']['method']}, "
+        f"{summary['bootstrap']['resamples']} resamples (seed {summary['bootstrap']['seed']}). "
+        "P(X > Y): the chance that a seed of X ends above a seed of Y, ties counted half. "
+        "With 2-3 seeds a bootstrap interval takes few distinct values and understates the uncertainty. "
+        "The same numbers are in `summary.json`.",
+        "",
+    ]
     for env, e in summary["envs"].items():
         lines += [f"### {env}", ""]
         threshold = e["solve_threshold"]
-        lines += [f"Solved: final return >= {threshold} ({e['threshold_source']})." if threshold is not None
-                  else f"No solve threshold ({e['threshold_source']}).", ""]
+        lines += [
+            f"Solved: final return >= {threshold} ({e['threshold_source']})."
+            if threshold is not None
+            else f"No solve threshold ({e['threshold_source']}).",
+            "",
+        ]
         rows, stat_rows = [], []
         for algo, d in e["algorithms"].items():
             solved = d["solved"] or [None] * len(d["seeds"])
             for seed, iteration, value, ok in zip(d["seeds"], d["iterations"], d["final_eval_post_return"], solved):
-                rows.append([label.get(algo, algo), str(seed), str(iteration), fmt(value), "n/a" if ok is None else ("yes" if ok else "no")])
+                rows.append(
+                    [
+                        label.get(algo, algo),
+                        str(seed),
+                        str(iteration),
+                        fmt(value),
+                        "n/a" if ok is None else ("yes" if ok else "no"),
+                    ]
+                )
             for skipped in d["left_out"]:
                 rows.append([label.get(algo, algo), str(skipped["seed"]), "-", "left out: " + skipped["reason"], "-"])
-            stat_rows.append([label.get(algo, algo), str(len(d["seeds"])), fmt(d["mean"]), fmt(d["iqm"]), _ci_text(d["iqm_ci95"]),
-                              fmt(d["solve_fraction"], 2)])
+            stat_rows.append(
+                [
+                    label.get(algo, algo),
+                    str(len(d["seeds"])),
+                    fmt(d["mean"]),
+                    fmt(d["iqm"]),
+                    _ci_text(d["iqm_ci95"]),
+                    fmt(d["solve_fraction"], 2),
+                ]
+            )
             if len(set(d["iterations"])) > 1:
-                lines += [f"- {label.get(algo, algo)}: the seeds' final evaluations are at different iterations {d['iterations']}", ""]
+                lines += [
+                    f"- {label.get(algo, algo)}: the seeds' final evaluations are at different iterations {d['iterations']}",
+                    "",
+                ]
         lines += markdown_table(["algorithm", "seed", "iteration", "final eval_post_return", "solved"], rows) + [""]
-        lines += markdown_table(["algorithm", "seeds", "mean", "IQM", "IQM 95 % CI", "solve fraction"], stat_rows) + [""]
+        lines += markdown_table(["algorithm", "seeds", "mean", "IQM", "IQM 95 % CI", "solve fraction"], stat_rows) + [
+            ""
+        ]
         if e["probability_of_improvement"]:
-            lines += markdown_table(["X vs Y", "P(X > Y)", "95 % CI"],
-                                    [[f"{label.get(p['x'], p['x'])} vs {label.get(p['y'], p['y'])}", fmt(p["estimate"]), _ci_text(p["ci95"])]
-                                     for p in e["probability_of_improvement"].values()]) + [""]
+            lines += markdown_table(
+                ["X vs Y", "P(X > Y)", "95 % CI"],
+                [
+                    [
+                        f"{label.get(p['x'], p['x'])} vs {label.get(p['y'], p['y'])}",
+                        fmt(p["estimate"]),
+                        _ci_text(p["ci95"]),
+                    ]
+                    for p in e["probability_of_improvement"].values()
+                ],
+            ) + [""]
     return lines

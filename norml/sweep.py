@@ -96,7 +96,9 @@ def parse_range(text: str, space: dict[str, Range]) -> Range:
     if name not in SWEPT:
         raise SweepError(f"--range {name!r}: only {', '.join(SWEPT)} are swept")
     if name not in space:
-        raise SweepError(f"--range {name!r}: {name} is not swept here (held fixed by the algorithm or a --{name.replace('_', '-')} flag)")
+        raise SweepError(
+            f"--range {name!r}: {name} is not swept here (held fixed by the algorithm or a --{name.replace('_', '-')} flag)"
+        )
     try:
         low, high = (float(v) for v in bounds.split(":"))
     except ValueError:
@@ -149,8 +151,10 @@ def open_storage(storage: str | None, out_dir: Path):
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         if isinstance(exc, ImportError):
             # SQLAlchemy >= 2.1 maps postgresql:// to psycopg 3; postgresql+psycopg2:// picks psycopg2
-            first += (" (install the database driver: pip install 'norml[postgres]' (psycopg 3) for"
-                      " postgresql://, or psycopg2-binary with postgresql+psycopg2://)")
+            first += (
+                " (install the database driver: pip install 'norml[postgres]' (psycopg 3) for"
+                " postgresql://, or psycopg2-binary with postgresql+psycopg2://)"
+            )
         raise SweepError(f"cannot open storage {shown!r}: {first}") from None
 
 
@@ -171,7 +175,9 @@ def make_sampler(kind: str, seed: int, worker: int):
 
         def sample_independent(self, study, trial, param_name, param_distribution):
             sub_seed = zlib.crc32(f"{seed}/{trial.number}/{param_name}".encode())
-            return optuna.samplers.RandomSampler(seed=sub_seed).sample_independent(study, trial, param_name, param_distribution)
+            return optuna.samplers.RandomSampler(seed=sub_seed).sample_independent(
+                study, trial, param_name, param_distribution
+            )
 
     return TrialSeededRandomSampler()
 
@@ -257,8 +263,11 @@ def worker_main(spec: SweepSpec, worker: int) -> int:
     """Run trials until the study holds `spec.trials`; one line per finished trial."""
     optuna = import_optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.load_study(study_name=spec.study_name, storage=open_storage(spec.storage, Path(spec.out_dir)),
-                              sampler=make_sampler(spec.sampler, spec.seed, worker))
+    study = optuna.load_study(
+        study_name=spec.study_name,
+        storage=open_storage(spec.storage, Path(spec.out_dir)),
+        sampler=make_sampler(spec.sampler, spec.seed, worker),
+    )
     distributions = _distributions(optuna, {r.name: r for r in spec.space})
     while True:
         trial = _ask(study, spec, optuna, distributions)
@@ -301,15 +310,17 @@ def trial_rows(study) -> list[dict[str, Any]]:
     """All trials, complete ones by objective (best first), then the rest by number."""
     rows = []
     for t in study.get_trials(deepcopy=False):
-        rows.append({
-            "number": t.number,
-            "state": t.state.name,
-            "objective": t.value if t.state.name == "COMPLETE" else None,
-            **{name: t.params.get(name) for name in SWEPT},
-            "seconds": t.user_attrs.get("seconds"),
-            "run_dir": t.user_attrs.get("run_dir"),
-            "error": t.user_attrs.get("error", "surplus" if t.user_attrs.get("surplus") else None),
-        })
+        rows.append(
+            {
+                "number": t.number,
+                "state": t.state.name,
+                "objective": t.value if t.state.name == "COMPLETE" else None,
+                **{name: t.params.get(name) for name in SWEPT},
+                "seconds": t.user_attrs.get("seconds"),
+                "run_dir": t.user_attrs.get("run_dir"),
+                "error": t.user_attrs.get("error", "surplus" if t.user_attrs.get("surplus") else None),
+            }
+        )
     return sorted(rows, key=lambda r: (r["objective"] is None, -(r["objective"] or 0.0), r["number"]))
 
 
@@ -317,7 +328,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     def num(v, spec):
         return "-" if v is None else format(v, spec)
 
-    lines = [f"{'trial':>5}  {'state':<8}  {'objective':>10}  {'outer_lr':>10}  {'inner_lr_init':>13}  {'log_std_init':>12}  {'seconds':>7}"]
+    lines = [
+        f"{'trial':>5}  {'state':<8}  {'objective':>10}  {'outer_lr':>10}  {'inner_lr_init':>13}  {'log_std_init':>12}  {'seconds':>7}"
+    ]
     for r in rows:
         lines.append(
             f"{r['number']:>5}  {r['state']:<8}  {num(r['objective'], '.4f'):>10}  {num(r['outer_lr'], '.3e'):>10}  "
@@ -367,24 +380,40 @@ def add_parser(sub) -> None:
     p.add_argument("--env", required=True, help="environment")
     p.add_argument("--algo", required=True, help="algorithm")
     p.add_argument("--trials", required=True, type=int, metavar="N", help="trials in the study (the sweep stops there)")
-    p.add_argument("--storage", metavar="URL_OR_PATH",
-                   help=f"journal file path, or a database URL (postgresql://..., sqlite:///...) shared by "
-                        f"workers on many machines (default: DIR/{JOURNAL_NAME})")
+    p.add_argument(
+        "--storage",
+        metavar="URL_OR_PATH",
+        help=f"journal file path, or a database URL (postgresql://..., sqlite:///...) shared by "
+        f"workers on many machines (default: DIR/{JOURNAL_NAME})",
+    )
     p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes on this machine (default 1)")
     p.add_argument("--study", metavar="NAME", help="study name (default ENV-ALGO)")
-    p.add_argument("--sampler", choices=("random", "tpe"), default="random", help="random search (default, as the paper) or TPE")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the sampler and of every trial's training (default 0)")
+    p.add_argument(
+        "--sampler", choices=("random", "tpe"), default="random", help="random search (default, as the paper) or TPE"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the sampler and of every trial's training (default 0)"
+    )
     p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-ENV-ALGO-TIME)")
     p.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
     p.add_argument("--network", choices=("paper", "reference"), help="network sizes over the preset (as for train)")
-    p.add_argument("--range", action="append", default=[], metavar="FIELD=LOW:HIGH",
-                   help="another range for a swept field, e.g. outer_lr=1e-4:1e-2 (repeatable)")
+    p.add_argument(
+        "--range",
+        action="append",
+        default=[],
+        metavar="FIELD=LOW:HIGH",
+        help="another range for a swept field, e.g. outer_lr=1e-4:1e-2 (repeatable)",
+    )
     for f in fields(TrainConfig):
         if f.name in ("env", "algo", "seed"):
             continue
         shown = f.name == "iterations"
-        p.add_argument("--" + f.name.replace("_", "-"), dest="field_" + f.name,
-                       metavar="N" if shown else "V", help=f.metadata["doc"] if shown else argparse.SUPPRESS)
+        p.add_argument(
+            "--" + f.name.replace("_", "-"),
+            dest="field_" + f.name,
+            metavar="N" if shown else "V",
+            help=f.metadata["doc"] if shown else argparse.SUPPRESS,
+        )
 
 
 def run_sweep(args) -> int:
@@ -396,7 +425,7 @@ def run_sweep(args) -> int:
         raise SweepError(f"--workers must be >= 1, got {args.workers}")
     if args.seed < 0:
         raise SweepError(f"--seed must be >= 0, got {args.seed}")
-    overrides = {k[len("field_"):]: v for k, v in vars(args).items() if k.startswith("field_") and v is not None}
+    overrides = {k[len("field_") :]: v for k, v in vars(args).items() if k.startswith("field_") and v is not None}
     overrides["seed"] = args.seed
     file_fields = load_config_file(args.config) if args.config else {}
     base = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
@@ -423,7 +452,9 @@ def run_sweep(args) -> int:
     try:
         storage = open_storage(args.storage, out)
         try:
-            study = optuna.create_study(storage=storage, study_name=study_name, direction="maximize", load_if_exists=True)
+            study = optuna.create_study(
+                storage=storage, study_name=study_name, direction="maximize", load_if_exists=True
+            )
         except Exception as exc:
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise SweepError(f"cannot open study {study_name!r} in the storage: {first}") from None
@@ -436,19 +467,36 @@ def run_sweep(args) -> int:
         if stored is None:
             study.set_user_attr(key, getattr(base, key))
         elif stored != getattr(base, key):
-            raise SweepError(f"study {study_name!r} sweeps {key} {stored!r}, not {getattr(base, key)!r}; choose another --study")
+            raise SweepError(
+                f"study {study_name!r} sweeps {key} {stored!r}, not {getattr(base, key)!r}; choose another --study"
+            )
 
-    spec = SweepSpec(str(out), args.storage, study_name, args.sampler, args.seed, args.trials, base, tuple(space.values()))
-    (out / "sweep.json").write_text(json.dumps({
-        "study": study_name, "storage": mask_url(args.storage) if args.storage else JOURNAL_NAME,
-        "sampler": args.sampler, "seed": args.seed, "trials": args.trials,
-        "space": [r.to_dict() for r in space.values()], "base_config": base.to_dict(),
-    }, indent=2) + "\n")
+    spec = SweepSpec(
+        str(out), args.storage, study_name, args.sampler, args.seed, args.trials, base, tuple(space.values())
+    )
+    (out / "sweep.json").write_text(
+        json.dumps(
+            {
+                "study": study_name,
+                "storage": mask_url(args.storage) if args.storage else JOURNAL_NAME,
+                "sampler": args.sampler,
+                "seed": args.seed,
+                "trials": args.trials,
+                "space": [r.to_dict() for r in space.values()],
+                "base_config": base.to_dict(),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     done = sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False))
     workers = min(args.workers, max(args.trials - done, 0))
-    print(f"sweep {study_name!r}: {base.env} {base.algo}, {args.trials} trials ({done} already in the study), "
-          f"{workers} worker(s), {args.sampler} sampler; " + ", ".join(
-              f"{r.name} in [{r.low:.4g}, {r.high:.4g}]{' log' if r.log else ''}" for r in space.values()), flush=True)
+    print(
+        f"sweep {study_name!r}: {base.env} {base.algo}, {args.trials} trials ({done} already in the study), "
+        f"{workers} worker(s), {args.sampler} sampler; "
+        + ", ".join(f"{r.name} in [{r.low:.4g}, {r.high:.4g}]{' log' if r.log else ''}" for r in space.values()),
+        flush=True,
+    )
     if workers == 1:
         worker_main(spec, 0)
     elif workers > 1:
@@ -472,7 +520,9 @@ def run_sweep(args) -> int:
     if best is None:
         print(f"norml: error: no trial of study {study_name!r} completed; see {out}/trials.csv", file=sys.stderr)
         return EXIT_NO_COMPLETE_TRIAL
-    print(f"best: trial {best['number']}, objective {best['objective']:.4f}\n"
-          f"  wrote {out}/trials.csv and {out}/best_config.json "
-          f"(train it: norml train --env {base.env} --algo {base.algo} --config {out}/best_config.json)")
+    print(
+        f"best: trial {best['number']}, objective {best['objective']:.4f}\n"
+        f"  wrote {out}/trials.csv and {out}/best_config.json "
+        f"(train it: norml train --env {base.env} --algo {base.algo} --config {out}/best_config.json)"
+    )
     return 0

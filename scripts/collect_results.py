@@ -59,8 +59,13 @@ def collect(src: Path, into: Path, commit: str | None, all_checkpoints: bool) ->
         for f in figures.iterdir():
             if f.suffix in FIGURE_SUFFIXES:
                 shutil.copy2(f, dest / "figures" / f.name)
-    provenance = {"source": str(src), "code_commit": commit, "copied": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                  "runs": [str(r.relative_to(src)) for r in runs], "bytes": _size(dest)}
+    provenance = {
+        "source": str(src),
+        "code_commit": commit,
+        "copied": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "runs": [str(r.relative_to(src)) for r in runs],
+        "bytes": _size(dest),
+    }
     (dest / "PROVENANCE.json").write_text(json.dumps(provenance, indent=2) + "\n")
     return provenance
 

@@ -77,8 +77,14 @@ def diagnose(path: Path) -> dict:
     adapted, adapt_vjp = jax.vjp(lambda p: learner.adapt_tasks(p, train), params)
     test = learner.sample(adapted, tasks, test_key, per_task_params=True)
     fit64 = lambda batch, i: float64_advantages(
-        np.asarray(learner.env.normalize_observation(batch.transitions.observations[i])), batch.rewards[i],
-        batch.transitions.valid[i], c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets)
+        np.asarray(learner.env.normalize_observation(batch.transitions.observations[i])),
+        batch.rewards[i],
+        batch.transitions.valid[i],
+        c.discount,
+        c.horizon,
+        c.baseline_ridge,
+        c.whiten_baseline_targets,
+    )
 
     inner_fit = learner.algorithm.adapts and not learner.algorithm.learned_advantage
     adapted64, adapt_vjp64 = adapted, adapt_vjp
@@ -91,8 +97,9 @@ def diagnose(path: Path) -> dict:
 
     outer32 = jax.vmap(learner.outer_advantages)(test)
     x_test = learner.env.normalize_observation(test.transitions.observations)
-    raw32 = jax.vmap(lambda x, r, v: reward_advantages(x, r, v, c.discount, c.horizon, c.baseline_ridge,
-                                                       c.whiten_baseline_targets))(x_test, test.rewards, test.valid)
+    raw32 = jax.vmap(
+        lambda x, r, v: reward_advantages(x, r, v, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets)
+    )(x_test, test.rewards, test.valid)
     fit_errors, spread_errors, conditions, outer64 = [], [], [], []
     for i in range(c.num_tasks):
         a64, returns, condition = fit64(test, i)
@@ -115,15 +122,24 @@ def diagnose(path: Path) -> dict:
     x = learner.env.normalize_observation(train.transitions.observations)
     biggest = lambda mu: float(jnp.mean(jnp.max(jnp.abs(mu), -1)[train.valid]))
     row = {
-        "run": str(path.parent.parent), "env": c.env, "algo": c.algo, "seed": c.seed, "iteration": int(state.iteration),
-        "pre_return": float(jnp.mean(jnp.sum(train.rewards, -1))), "post_return": float(jnp.mean(jnp.sum(test.rewards, -1))),
+        "run": str(path.parent.parent),
+        "env": c.env,
+        "algo": c.algo,
+        "seed": c.seed,
+        "iteration": int(state.iteration),
+        "pre_return": float(jnp.mean(jnp.sum(train.rewards, -1))),
+        "post_return": float(jnp.mean(jnp.sum(test.rewards, -1))),
         "inner_fit_compared": bool(inner_fit),
-        "gram_condition_median": float(np.median(conditions)), "gram_condition_max": float(np.max(conditions)),
-        "fit_error_over_returns_rms_max": max(fit_errors), "fit_error_over_advantage_spread_max": max(spread_errors),
+        "gram_condition_median": float(np.median(conditions)),
+        "gram_condition_max": float(np.max(conditions)),
+        "fit_error_over_returns_rms_max": max(fit_errors),
+        "fit_error_over_advantage_spread_max": max(spread_errors),
         "meta_gradient_cosine_f32_vs_f64": float(g32 @ g64 / (jnp.linalg.norm(g32) * jnp.linalg.norm(g64) + 1e-30)),
-        "meta_gradient_norm": float(jnp.linalg.norm(g32)), "meta_gradient_norm_f64": float(jnp.linalg.norm(g64)),
+        "meta_gradient_norm": float(jnp.linalg.norm(g32)),
+        "meta_gradient_norm_f64": float(jnp.linalg.norm(g64)),
         "meta_log_std": np.asarray(params["policy"]["log_std"]).tolist(),
-        "adapted_log_std_min": float(jnp.min(adapted["log_std"])), "adapted_log_std_max": float(jnp.max(adapted["log_std"])),
+        "adapted_log_std_min": float(jnp.min(adapted["log_std"])),
+        "adapted_log_std_max": float(jnp.max(adapted["log_std"])),
         "mean_abs_mu_meta": biggest(learner.policy.mean(params["policy"], x)),
         "mean_abs_mu_adapted": biggest(jax.vmap(learner.policy.mean)(adapted, x)),
         "clipped_test_action_fraction": float(jnp.mean(jnp.abs(test.transitions.actions[test.valid]) > 1.0)),
@@ -155,8 +171,10 @@ def main(argv=None) -> int:
                     row = diagnose(run / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step))
                     f.write(json.dumps(row) + "\n")
                     f.flush()
-                    print(f"{run} @ {step}: cosine {row['meta_gradient_cosine_f32_vs_f64']:.6f}, "
-                          f"condition {row['gram_condition_max']:.2g}, |mu| adapted {row['mean_abs_mu_adapted']:.2f}")
+                    print(
+                        f"{run} @ {step}: cosine {row['meta_gradient_cosine_f32_vs_f64']:.6f}, "
+                        f"condition {row['gram_condition_max']:.2g}, |mu| adapted {row['mean_abs_mu_adapted']:.2f}"
+                    )
     return 0
 
 

@@ -32,7 +32,9 @@ def test_baseline_features_are_the_references():
     f = baseline_features(x, horizon=3)
     assert f.shape == (2, 3, 2 * 3 + 4)
     t = np.arange(3) / 3
-    np.testing.assert_allclose(f[1, 2], [*x[1, 2], *x[1, 2] ** 2, *x[1, 2] ** 3, t[2], t[2] ** 2, t[2] ** 3, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(
+        f[1, 2], [*x[1, 2], *x[1, 2] ** 2, *x[1, 2] ** 3, t[2], t[2] ** 2, t[2] ** 3, 1.0], rtol=1e-6
+    )
 
 
 def test_linear_baseline_recovers_an_exactly_linear_target():
@@ -75,7 +77,9 @@ def test_spd_solve_matches_numpy_in_float64():
         for n in (1, 3, 16, 46):  # 46: the cheetah's 14 observations x 3 + 4 features
             m = rng.normal(size=(n, n))
             a, b = m @ m.T + 0.1 * np.eye(n), rng.normal(size=n)
-            np.testing.assert_allclose(jax.jit(solve_spd)(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), rtol=1e-9, atol=1e-10)
+            np.testing.assert_allclose(
+                jax.jit(solve_spd)(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), rtol=1e-9, atol=1e-10
+            )
 
 
 def test_singular_gram_retries_a_larger_ridge_instead_of_returning_nan():

@@ -16,14 +16,24 @@ from norml.training.loggers import is_timing_key
 
 
 def small(**overrides):
-    base = dict(iterations=30, num_tasks=4, rollouts_per_task=5, iterations_per_call=5, checkpoint_every=10,
-                eval_every=10, eval_tasks=3)
+    base = dict(
+        iterations=30,
+        num_tasks=4,
+        rollouts_per_task=5,
+        iterations_per_call=5,
+        checkpoint_every=10,
+        eval_every=10,
+        eval_tasks=3,
+    )
     base.update(overrides)
     return resolve_config("point-shaped", "norml", overrides=base)
 
 
 def rows(run_dir):
-    return [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [
+        {k: v for k, v in json.loads(l).items() if not is_timing_key(k)}
+        for l in (run_dir / "metrics.jsonl").read_text().splitlines()
+    ]
 
 
 class Crash(Exception):
@@ -76,12 +86,16 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
     learner = MetaLearner.from_config(small())
     row = make_evaluator(learner)(result.state)[0]
     key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(result.state.iteration))
-    out = jax.device_get(jax.jit(lambda p, k: learner.evaluate(p, learner.env.heldout_tasks(3), k))(result.state.params, key))
+    out = jax.device_get(
+        jax.jit(lambda p, k: learner.evaluate(p, learner.env.heldout_tasks(3), k))(result.state.params, key)
+    )
     for name, returns in (("eval_pre_return", out["pre_returns"]), ("eval_post_return", out["post_returns"])):
         assert returns.shape == (3, 5)  # [eval_tasks, rollouts_per_task]
         task_means = np.asarray(returns, np.float64).mean(axis=1)
         assert row[name] == pytest.approx(task_means.mean(), rel=1e-5)
-        assert row[name + "_ci95"] == pytest.approx(stats.t.ppf(0.975, 2) * task_means.std(ddof=1) / np.sqrt(3), rel=1e-4)
+        assert row[name + "_ci95"] == pytest.approx(
+            stats.t.ppf(0.975, 2) * task_means.std(ddof=1) / np.sqrt(3), rel=1e-4
+        )
 
 
 def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
@@ -166,8 +180,26 @@ def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupt
 
 def test_cli_resume_and_eval(tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["train", "--env", "point-shaped", "--algo", "maml", "--iterations", "12", "--num-tasks", "2",
-            "--rollouts-per-task", "3", "--checkpoint-every", "5", "--eval-every", "0", "--out", str(out), "--quiet"]
+    args = [
+        "train",
+        "--env",
+        "point-shaped",
+        "--algo",
+        "maml",
+        "--iterations",
+        "12",
+        "--num-tasks",
+        "2",
+        "--rollouts-per-task",
+        "3",
+        "--checkpoint-every",
+        "5",
+        "--eval-every",
+        "0",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(args) == 0
     full = rows(out)
     # pretend the process died after iteration 10: drop the last checkpoint and two metric rows

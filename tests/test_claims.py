@@ -55,7 +55,10 @@ def test_a_reversed_outcome_does_not_hold_and_overlap_is_inconclusive(tmp_path):
     for seed in range(6, 12):
         write_run(tmp_path / "b", "fig3c", "norml", seed, env, [-90, -1.0 if seed % 2 else -80.0])
         write_run(tmp_path / "b", "fig3c", "maml", seed, env, [-90, -1.0 if seed % 3 else -80.0])
-    assert verdicts(tmp_path / "b")["MAML degrades dramatically with sparse rewards: NoRML ends above it"].status == "inconclusive"
+    assert (
+        verdicts(tmp_path / "b")["MAML degrades dramatically with sparse rewards: NoRML ends above it"].status
+        == "inconclusive"
+    )
 
 
 def test_readme_section_is_replaced_between_the_markers_only(tmp_path, capsys):

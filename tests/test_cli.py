@@ -19,8 +19,24 @@ def run_cli(args, capsys):
 def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, _ = run_cli(
-        ["train", "--env", "point-shaped", "--algo", "maml", "--iterations", "4", "--seed", "3", "--out", str(out),
-         "--num-tasks", "2", "--rollouts-per-task", "3", "--quiet"],
+        [
+            "train",
+            "--env",
+            "point-shaped",
+            "--algo",
+            "maml",
+            "--iterations",
+            "4",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+            "--num-tasks",
+            "2",
+            "--rollouts-per-task",
+            "3",
+            "--quiet",
+        ],
         capsys,
     )
     assert code == 0
@@ -36,11 +52,27 @@ def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
 
 def test_config_file_then_command_line_overrides(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
-    cfg.write_text('num_tasks = 2\nrollouts_per_task = 2\npolicy_hidden = [8]\nouter_lr = 0.5\n')
+    cfg.write_text("num_tasks = 2\nrollouts_per_task = 2\npolicy_hidden = [8]\nouter_lr = 0.5\n")
     out = tmp_path / "run"
     code, _, err = run_cli(
-        ["train", "--env", "point-sparse", "--algo", "norml", "--iterations", "1", "--config", str(cfg),
-         "--outer-lr", "0.01", "--horizon", "5", "--out", str(out), "--quiet"],
+        [
+            "train",
+            "--env",
+            "point-sparse",
+            "--algo",
+            "norml",
+            "--iterations",
+            "1",
+            "--config",
+            str(cfg),
+            "--outer-lr",
+            "0.01",
+            "--horizon",
+            "5",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
         capsys,
     )
     assert code == 0, err
@@ -56,9 +88,18 @@ def test_config_file_then_command_line_overrides(tmp_path, capsys):
         (["train", "--env", "point-shaped", "--algo", "norml", "--outer-lr", "-1"], "outer_lr must be > 0"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--outer-lr", "nan"], "outer_lr must be finite"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--horizon", "0"], "horizon must be >= 1"),
-        (["train", "--env", "point-shaped", "--algo", "norml", "--rollouts-per-task", "0"], "rollouts_per_task must be >= 1"),
-        (["train", "--env", "point-shaped", "--algo", "norml", "--num-tasks", "ten"], "invalid value 'ten' for num_tasks"),
-        (["train", "--env", "point-shaped", "--algo", "norml", "--inner-lr-type", "meta"], "invalid value 'meta' for inner_lr_type"),
+        (
+            ["train", "--env", "point-shaped", "--algo", "norml", "--rollouts-per-task", "0"],
+            "rollouts_per_task must be >= 1",
+        ),
+        (
+            ["train", "--env", "point-shaped", "--algo", "norml", "--num-tasks", "ten"],
+            "invalid value 'ten' for num_tasks",
+        ),
+        (
+            ["train", "--env", "point-shaped", "--algo", "norml", "--inner-lr-type", "meta"],
+            "invalid value 'meta' for inner_lr_type",
+        ),
         (["train", "--env", "point-shaped", "--algo", "dr", "--inner-lr-init", "0.1"], "takes no inner step"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--ppo-minibatches", "3"], "must divide num_tasks"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--no-such-field", "1"], "unrecognized arguments"),
@@ -74,22 +115,53 @@ def test_bad_input_is_one_line_and_exit_code_2(args, message, capsys, tmp_path):
 
 
 def test_bad_config_files_are_refused(tmp_path, capsys):
-    cases = {"unknown.json": '{"outer_lr": 0.1, "learning_rate": 3}', "broken.json": '{"outer_lr": ', "list.json": "[1, 2]",
-             "type.toml": 'horizon = "long"\n'}
-    expected = {"unknown.json": "unknown config field 'learning_rate'", "broken.json": "not valid JSON",
-                "list.json": "must hold an object", "type.toml": "invalid value 'long' for horizon"}
+    cases = {
+        "unknown.json": '{"outer_lr": 0.1, "learning_rate": 3}',
+        "broken.json": '{"outer_lr": ',
+        "list.json": "[1, 2]",
+        "type.toml": 'horizon = "long"\n',
+    }
+    expected = {
+        "unknown.json": "unknown config field 'learning_rate'",
+        "broken.json": "not valid JSON",
+        "list.json": "must hold an object",
+        "type.toml": "invalid value 'long' for horizon",
+    }
     for name, text in cases.items():
         (tmp_path / name).write_text(text)
-        code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / name)], capsys)
+        code, _, err = run_cli(
+            ["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / name)], capsys
+        )
         assert code == 2 and expected[name] in err, (name, err)
-    code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / "missing.json")], capsys)
+    code, _, err = run_cli(
+        ["train", "--env", "point-shaped", "--algo", "norml", "--config", str(tmp_path / "missing.json")], capsys
+    )
     assert code == 2 and "cannot read config file" in err
 
 
 def test_network_variants_overlay_the_preset(tmp_path, capsys):
     out = tmp_path / "run"
-    code, _, err = run_cli(["train", "--env", "point-shaped", "--algo", "norml", "--network", "reference", "--iterations", "1",
-                            "--num-tasks", "2", "--rollouts-per-task", "2", "--out", str(out), "--quiet"], capsys)
+    code, _, err = run_cli(
+        [
+            "train",
+            "--env",
+            "point-shaped",
+            "--algo",
+            "norml",
+            "--network",
+            "reference",
+            "--iterations",
+            "1",
+            "--num-tasks",
+            "2",
+            "--rollouts-per-task",
+            "2",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capsys,
+    )
     assert code == 0, err
     config = json.loads((out / "config.json").read_text())["config"]
     assert config["shared_log_std"] is True and config["advantage_activation"] == "tanh"
@@ -109,8 +181,22 @@ def test_an_unusable_output_directory_is_refused(tmp_path, capsys):
 
 def test_existing_run_is_not_overwritten_without_force(tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["train", "--env", "point-shaped", "--algo", "norml", "--iterations", "1", "--num-tasks", "2",
-            "--rollouts-per-task", "2", "--out", str(out), "--quiet"]
+    args = [
+        "train",
+        "--env",
+        "point-shaped",
+        "--algo",
+        "norml",
+        "--iterations",
+        "1",
+        "--num-tasks",
+        "2",
+        "--rollouts-per-task",
+        "2",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert run_cli(args, capsys)[0] == 0
     snapshot = lambda: {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
     before = snapshot()
@@ -140,9 +226,15 @@ def test_help_lists_envs_algorithms_and_fields(capsys):
 
 def test_console_entry_point_runs_as_a_module():
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-m", "norml", "train", "--env", "nowhere", "--algo", "norml"],
-                          capture_output=True, text=True, env=env, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "norml", "train", "--env", "nowhere", "--algo", "norml"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip() == "norml: error: unknown env 'nowhere'; choose one of: " + ", ".join(
-        __import__("norml.envs", fromlist=["ENV_NAMES"]).ENV_NAMES)
+        __import__("norml.envs", fromlist=["ENV_NAMES"]).ENV_NAMES
+    )
     assert "Traceback" not in proc.stderr

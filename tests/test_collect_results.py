@@ -21,8 +21,13 @@ def _collect_module():
 
 @pytest.mark.slow
 def test_collected_results_redraw_check_claims_and_resume(tmp_path):
-    run_experiment("fig4", tmp_path / "fig4", iterations=4, log=lambda m: None,
-                   overrides={"checkpoint_every": 2, "keep_checkpoints": 2})
+    run_experiment(
+        "fig4",
+        tmp_path / "fig4",
+        iterations=4,
+        log=lambda m: None,
+        overrides={"checkpoint_every": 2, "keep_checkpoints": 2},
+    )
     collect = _collect_module()
     assert collect.main([str(tmp_path / "fig4"), "--into", str(tmp_path / "results"), "--commit", "abc123"]) == 0
     out = tmp_path / "results" / "fig4"
@@ -38,7 +43,9 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path):
     assert main(["figures", str(out), "--out", str(tmp_path / "redrawn"), "--rollout-counts", "1"]) == 0
     redrawn = json.loads((tmp_path / "redrawn" / "trajectories_point-shaped.json").read_text())
     original = json.loads((tmp_path / "fig4" / "figures" / "trajectories_point-shaped.json").read_text())
-    assert redrawn["runs"][0]["panels"]["fine_tuned"]["returns"] == original["runs"][0]["panels"]["fine_tuned"]["returns"]
+    assert (
+        redrawn["runs"][0]["panels"]["fine_tuned"]["returns"] == original["runs"][0]["panels"]["fine_tuned"]["returns"]
+    )
     assert main(["claims", str(tmp_path / "results")]) == 0
     # and a run continues from its collected checkpoint
     assert main(["train", "--resume", str(run), "--iterations", "6", "--quiet"]) == 0

@@ -42,7 +42,9 @@ def training_batch(agent):
     learner, state = agent.learner, agent.state
     _, task_key, train_key, _, _ = jax.random.split(state.key, 5)  # as in MetaLearner.iteration
     tasks = learner.env.sample_tasks(task_key, agent.config.num_tasks)
-    batch = jax.jit(lambda p, t, k: learner.sample(p, t, k, per_task_params=False))(state.params["policy"], tasks, train_key)
+    batch = jax.jit(lambda p, t, k: learner.sample(p, t, k, per_task_params=False))(
+        state.params["policy"], tasks, train_key
+    )
     return jax.device_get(batch), jax.jit(learner.adapt_tasks)(state.params, batch)
 
 
@@ -73,7 +75,9 @@ def test_reward_based_adaptation_reproduces_training_exactly():
     agent = fresh_agent(algo="maml")
     batch, adapted = training_batch(agent)
     t = batch.transitions
-    policy = agent.adapt(t.observations[1], t.actions[1], t.next_observations[1], rewards=batch.rewards[1], valid=t.valid[1])
+    policy = agent.adapt(
+        t.observations[1], t.actions[1], t.next_observations[1], rewards=batch.rewards[1], valid=t.valid[1]
+    )
     assert_trees_equal(policy.params, jax.tree_util.tree_map(lambda a: a[1], adapted))
 
 
@@ -239,7 +243,9 @@ def test_cli_adapt_then_rollout(run_dir, tmp_path, capsys):
     assert lines[0].startswith("adapted policy (norml") and "rotation=2.0" in lines[0]
     returns = [float(line.split("return ")[1].split()[0]) for line in lines if line.startswith("episode")]
     assert len(returns) == 2 and "mean return over 2 episode(s)" in lines[-1]
-    code, stdout, _ = run_cli(["rollout", run_dir, "--task", "0.5", "--episodes", "1", "--stochastic", "--seed", "3"], capsys)
+    code, stdout, _ = run_cli(
+        ["rollout", run_dir, "--task", "0.5", "--episodes", "1", "--stochastic", "--seed", "3"], capsys
+    )
     assert code == 0 and stdout.startswith("meta-policy (norml")
 
 
@@ -294,5 +300,7 @@ def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, caps
 
 
 def test_import_norml_stays_light():
-    code = "import sys, norml; assert 'jax' not in sys.modules; assert callable(norml.load); assert 'jax' in sys.modules"
+    code = (
+        "import sys, norml; assert 'jax' not in sys.modules; assert callable(norml.load); assert 'jax' in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -28,14 +28,18 @@ def poison_at_iteration_13(monkeypatch):
 
 
 def config(**overrides):
-    base = dict(iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=5, eval_every=0, iterations_per_call=4)
+    base = dict(
+        iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=5, eval_every=0, iterations_per_call=4
+    )
     base.update(overrides)
     return resolve_config("point-shaped", "norml", overrides=base)
 
 
 def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13):
     out = tmp_path / "run"
-    with pytest.raises(NonFiniteError, match=r"non-finite value in the outer loss at iteration 13: .*last good checkpoint is step 10"):
+    with pytest.raises(
+        NonFiniteError, match=r"non-finite value in the outer loss at iteration 13: .*last good checkpoint is step 10"
+    ):
         train(config(), out)
     rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 13))  # the good iterations only
@@ -44,10 +48,30 @@ def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_it
     assert int(state.iteration) == 10
 
 
-def test_cli_reports_divergence_and_resumes_with_a_lower_learning_rate(tmp_path, capsys, monkeypatch, poison_at_iteration_13):
+def test_cli_reports_divergence_and_resumes_with_a_lower_learning_rate(
+    tmp_path, capsys, monkeypatch, poison_at_iteration_13
+):
     out = tmp_path / "run"
-    args = ["train", "--env", "point-shaped", "--algo", "norml", "--iterations", "20", "--num-tasks", "2",
-            "--rollouts-per-task", "3", "--checkpoint-every", "5", "--eval-every", "0", "--out", str(out), "--quiet"]
+    args = [
+        "train",
+        "--env",
+        "point-shaped",
+        "--algo",
+        "norml",
+        "--iterations",
+        "20",
+        "--num-tasks",
+        "2",
+        "--rollouts-per-task",
+        "3",
+        "--checkpoint-every",
+        "5",
+        "--eval-every",
+        "0",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(args) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "non-finite value in the outer loss at iteration 13" in err[0] and "--resume" in err[0]
@@ -69,9 +93,28 @@ import time
 import jax
 import numpy as np
 
-KILL_ARGS = ["train", "--env", "point-shaped", "--algo", "maml-offset", "--iterations", "200", "--num-tasks", "4",
-             "--rollouts-per-task", "5", "--checkpoint-every", "10", "--iterations-per-call", "5", "--eval-every", "50",
-             "--eval-tasks", "3", "--quiet"]
+KILL_ARGS = [
+    "train",
+    "--env",
+    "point-shaped",
+    "--algo",
+    "maml-offset",
+    "--iterations",
+    "200",
+    "--num-tasks",
+    "4",
+    "--rollouts-per-task",
+    "5",
+    "--checkpoint-every",
+    "10",
+    "--iterations-per-call",
+    "5",
+    "--eval-every",
+    "50",
+    "--eval-tasks",
+    "3",
+    "--quiet",
+]
 # the child: optionally slow down checkpoint writes so that a kill can land inside one
 CHILD = """
 import sys, time
@@ -96,7 +139,9 @@ def _lines(path):
 
 def _run_until(out, args, mode, kill_when):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, mode, *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, mode, *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     deadline = time.time() + 240
     while proc.poll() is None and time.time() < deadline:
         if kill_when():
@@ -110,8 +155,21 @@ def _run_until(out, args, mode, kill_when):
 
 @pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_path):
-    reference = train(resolve_config("point-shaped", "maml-offset", overrides=dict(
-        iterations=200, num_tasks=4, rollouts_per_task=5, checkpoint_every=10, iterations_per_call=5, eval_every=50, eval_tasks=3)))
+    reference = train(
+        resolve_config(
+            "point-shaped",
+            "maml-offset",
+            overrides=dict(
+                iterations=200,
+                num_tasks=4,
+                rollouts_per_task=5,
+                checkpoint_every=10,
+                iterations_per_call=5,
+                eval_every=50,
+                eval_tasks=3,
+            ),
+        )
+    )
     out = tmp_path / "run"
     metrics = out / "metrics.jsonl"
     rng = random.Random(0)
@@ -165,10 +223,14 @@ def test_long_run_has_flat_memory_and_compiles_only_at_the_start():
         if len(samples) == 1:
             after_first.append(len(compiles))
 
-    result = train(resolve_config("point-shaped", "norml", overrides={"iterations": 1000, "eval_every": 0}), on_chunk=on_chunk)
+    result = train(
+        resolve_config("point-shaped", "norml", overrides={"iterations": 1000, "eval_every": 0}), on_chunk=on_chunk
+    )
     assert len(result.metrics) == 1000
     assert len(compiles) == after_first[0], "recompiled after the first chunk"
     early = np.mean([rss for it, rss in samples if 100 <= it <= 200])
     late = np.mean([rss for it, rss in samples if it >= 900])
-    print(f"RSS {early:.1f} MB at iterations 100-200, {late:.1f} MB at 900-1000; {after_first[0]} compilations, all in the first chunk")
+    print(
+        f"RSS {early:.1f} MB at iterations 100-200, {late:.1f} MB at 900-1000; {after_first[0]} compilations, all in the first chunk"
+    )
     assert late - early < 20.0

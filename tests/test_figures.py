@@ -14,8 +14,17 @@ from norml.presets import resolve_config
 from norml.statistics import bootstrap_band, interquartile_mean, interquartile_mean_ci, probability_of_improvement
 from norml.training import checkpoint, train
 
-SMALL = dict(iterations=10, num_tasks=4, rollouts_per_task=5, eval_every=5, eval_tasks=4, checkpoint_every=5,
-             keep_checkpoints=0, policy_hidden=(16, 16), advantage_hidden=(16, 16))
+SMALL = dict(
+    iterations=10,
+    num_tasks=4,
+    rollouts_per_task=5,
+    eval_every=5,
+    eval_tasks=4,
+    checkpoint_every=5,
+    keep_checkpoints=0,
+    policy_hidden=(16, 16),
+    advantage_hidden=(16, 16),
+)
 
 
 def small(algo, seed=0, env="point-shaped", **overrides):
@@ -87,7 +96,9 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     run = tmp_path / "maml"
     run.mkdir()
     (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))
-    (run / "metrics.jsonl").write_text("".join(json.dumps({"iteration": i, "post_return": -float(i)}) + "\n" for i in (1, 2, 3)))
+    (run / "metrics.jsonl").write_text(
+        "".join(json.dumps({"iteration": i, "post_return": -float(i)}) + "\n" for i in (1, 2, 3))
+    )
     found = find_runs([run])
     d = learning_curve_data("point-shaped", {"maml": found})["algorithms"]["maml"]
     assert d["source"] == "post_return" and not d["held_out"]
@@ -114,8 +125,12 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs):
     learner = MetaLearner.from_config(small("norml"))
     for c in d["checkpoints"]:
         state, _ = checkpoint.load(runs / "norml" / "seed_0" / "checkpoints" / checkpoint.step_name(c["iteration"]))
-        direct = learner.advantage_net(state.params["advantage"], jnp.zeros((360, 2)), jnp.asarray(actions, jnp.float32),
-                                       jnp.asarray(s_next / 2.0, jnp.float32))  # observations normalized by the bound 2
+        direct = learner.advantage_net(
+            state.params["advantage"],
+            jnp.zeros((360, 2)),
+            jnp.asarray(actions, jnp.float32),
+            jnp.asarray(s_next / 2.0, jnp.float32),
+        )  # observations normalized by the bound 2
         np.testing.assert_allclose(c["advantage"], np.asarray(direct), rtol=1e-5, atol=1e-6)
         assert c["argmax_deg"] == d["omega_deg"][int(np.argmax(direct))]
         assert c["a0_minus_a180"] == pytest.approx(float(direct[0] - direct[180]), rel=1e-5, abs=1e-6)
@@ -161,7 +176,10 @@ def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seed
     summary = load(figs, "summary")
     env = summary["envs"]["point-shaped"]
     assert env["solve_threshold"] == -1.0
-    finals = {algo: [eval_rows(runs / algo / f"seed_{s}")[10] for s in seeds] for algo, seeds in (("norml", (0, 1)), ("maml-laf", (0,)))}
+    finals = {
+        algo: [eval_rows(runs / algo / f"seed_{s}")[10] for s in seeds]
+        for algo, seeds in (("norml", (0, 1)), ("maml-laf", (0,)))
+    }
     norml, laf = env["algorithms"]["norml"], env["algorithms"]["maml-laf"]
     assert norml["seeds"] == [0, 1] and norml["iterations"] == [10, 10]
     np.testing.assert_allclose(norml["final_eval_post_return"], finals["norml"])
@@ -171,7 +189,9 @@ def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seed
     assert norml["iqm_ci95"] == pytest.approx([ci.low, ci.high])
     assert norml["solved"] == [v >= -1.0 for v in finals["norml"]]
     assert norml["solve_fraction"] == pytest.approx(np.mean(np.array(finals["norml"]) >= -1.0))
-    assert laf["iqm_ci95"] is None and laf["final_eval_post_return"] == pytest.approx(finals["maml-laf"])  # one seed: no CI
+    assert laf["iqm_ci95"] is None and laf["final_eval_post_return"] == pytest.approx(
+        finals["maml-laf"]
+    )  # one seed: no CI
     improvement = env["probability_of_improvement"]["maml-laf"]
     wins = [1.0 if a > b else 0.5 if a == b else 0.0 for a in finals["norml"] for b in finals["maml-laf"]]
     assert improvement["estimate"] == pytest.approx(np.mean(wins))
@@ -227,14 +247,18 @@ def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path):
     assert set(data["algorithms"]) == {"norml", "maml"}
     for d in data["algorithms"].values():
         assert len(d["post_mean"]) == 6 and all(v is not None for v in d["post_mean"])
-    assert data["algorithms"]["maml"]["band"] == "none (one seed)" and data["algorithms"]["maml"]["post_band_low"] is None
+    assert (
+        data["algorithms"]["maml"]["band"] == "none (one seed)" and data["algorithms"]["maml"]["post_band_low"] is None
+    )
     assert "trajectories_point-shaped" in result["figures"]  # norml alone: the row without offset is missing
     assert "no maml-laf run with checkpoints" in (out / "report.md").read_text()
 
 
 @pytest.mark.slow
 def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
-    tiny = dict(iterations=2, num_tasks=2, rollouts_per_task=2, horizon=20, eval_every=0, eval_tasks=2, checkpoint_every=0)
+    tiny = dict(
+        iterations=2, num_tasks=2, rollouts_per_task=2, horizon=20, eval_every=0, eval_tasks=2, checkpoint_every=0
+    )
     for algo in ("norml", "dr"):
         train(resolve_config("halfcheetah-motor", algo, overrides=tiny), tmp_path / "runs" / algo)
     out = tmp_path / "figs"

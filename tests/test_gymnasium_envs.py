@@ -47,8 +47,10 @@ def test_registration_is_idempotent_and_light():
     assert dict(gymnasium.registry) == before
     assert set(GYMNASIUM_ENVS) <= set(gymnasium.registry)
     # `import norml` registers without importing MuJoCo (or JAX)
-    code = "import sys, norml, gymnasium; assert 'norml/MovePoint-v0' in gymnasium.registry; " \
-           "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'jax')))"
+    code = (
+        "import sys, norml, gymnasium; assert 'norml/MovePoint-v0' in gymnasium.registry; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'jax')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

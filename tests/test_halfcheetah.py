@@ -70,7 +70,9 @@ def test_matches_gymnasium_halfcheetah_v5_with_manually_swapped_actions(batch_en
         # gymnasium's observation is qpos[1:] + qvel: ours is its [1:8] and [10:17]
         expected_obs = np.concatenate([gym_obs[1:8], gym_obs[10:17]])
         np.testing.assert_array_equal(np.asarray(result.observation), expected_obs.astype(np.float32))
-        np.testing.assert_allclose(float(result.reward), reference_reward(info["x_velocity"], action), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(
+            float(result.reward), reference_reward(info["x_velocity"], action), rtol=1e-5, atol=1e-5
+        )
         np.testing.assert_allclose(float(result.info["forward_velocity"]), info["x_velocity"], rtol=1e-6, atol=1e-6)
         assert float(result.info["pitch"]) == np.float32(gq[2])
         assert bool(result.terminated) == bool(np.cos(gq[2]) < 0.8)
@@ -109,7 +111,9 @@ def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
         reset_key, _ = jax.random.split(task_key)
         for k, episode_key in enumerate(jax.random.split(reset_key, num_rollouts)):
             qpos, qvel = (np.asarray(v, np.float64) for v in env.start(episode_key))
-            np.testing.assert_array_equal(hc.observation(qpos, qvel).astype(np.float32), batch.transitions.observations[m, k, 0])
+            np.testing.assert_array_equal(
+                hc.observation(qpos, qvel).astype(np.float32), batch.transitions.observations[m, k, 0]
+            )
             mujoco.mj_resetData(model, data)
             data.qpos[:], data.qvel[:] = qpos, qvel
             for t in range(horizon):
@@ -120,7 +124,9 @@ def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
                 data.ctrl[:] = hc.swap_thighs(a, bool(tasks.swap[m]))
                 mujoco.mj_step(model, data, nstep=5)
                 want = hc.observation(data.qpos, data.qvel).astype(np.float32)
-                np.testing.assert_array_equal(batch.transitions.next_observations[m, k, t], want, err_msg=f"{m},{k},{t}")
+                np.testing.assert_array_equal(
+                    batch.transitions.next_observations[m, k, t], want, err_msg=f"{m},{k},{t}"
+                )
                 vx = (data.qpos[0] - x0) / 0.05
                 np.testing.assert_allclose(batch.rewards[m, k, t], reference_reward(vx, a), rtol=1e-5, atol=1e-5)
                 assert batch.terminated[m, k, t] == (np.cos(data.qpos[2]) < 0.8)
@@ -196,7 +202,9 @@ def test_importing_norml_and_building_the_env_do_not_import_mujoco():
 
 
 def test_float64_bits_encoding_is_exact():
-    x = jnp.concatenate([jnp.array([0.0, -0.0, 1.0, -2.5, 3e38, 1.2e-38]), jax.random.normal(jax.random.key(0), (1000,))])
+    x = jnp.concatenate(
+        [jnp.array([0.0, -0.0, 1.0, -2.5, 3e38, 1.2e-38]), jax.random.normal(jax.random.key(0), (1000,))]
+    )
     bits = jax.jit(hc.f32_to_f64_bits)(x[None])[0]
     np.testing.assert_array_equal(hc.f64_bits_to_numpy(np.asarray(bits)), np.asarray(x).astype(np.float64))
     assert np.signbit(hc.f64_bits_to_numpy(np.asarray(bits))[1])

@@ -26,7 +26,9 @@ def sampled_problem(learner, seed=0):
     params = learner.init_params(key)
     perturb = lambda p, k: p + 0.1 * jax.random.normal(k, p.shape, p.dtype)
     leaves, treedef = jax.tree_util.tree_flatten(params)
-    params = jax.tree_util.tree_unflatten(treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)))])
+    params = jax.tree_util.tree_unflatten(
+        treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)))]
+    )
     tasks = learner.env.sample_tasks(jax.random.key(seed + 1), learner.config.num_tasks)
     sample = jax.jit(learner.sample, static_argnames="per_task_params")
     train = sample(params["policy"], tasks, jax.random.key(seed + 2), per_task_params=False)
@@ -68,11 +70,18 @@ def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, s
                 key = jax.random.key(100 + trial)
                 leaves, treedef = jax.tree_util.tree_flatten(params[group])
                 direction = jax.tree_util.tree_unflatten(
-                    treedef, [jax.random.normal(k, l.shape, l.dtype) for k, l in zip(jax.random.split(key, len(leaves)), leaves)]
+                    treedef,
+                    [
+                        jax.random.normal(k, l.shape, l.dtype)
+                        for k, l in zip(jax.random.split(key, len(leaves)), leaves)
+                    ],
                 )
                 shifted = lambda s: {**params, group: tree_map(lambda p, d: p + s * d, params[group], direction)}
                 numeric = (loss(shifted(eps)) - loss(shifted(-eps))) / (2 * eps)
-                analytic = sum(jnp.vdot(g, d) for g, d in zip(jax.tree_util.tree_leaves(grads[group]), jax.tree_util.tree_leaves(direction)))
+                analytic = sum(
+                    jnp.vdot(g, d)
+                    for g, d in zip(jax.tree_util.tree_leaves(grads[group]), jax.tree_util.tree_leaves(direction))
+                )
                 assert abs(float(analytic)) > 1e-8, f"{group}: no gradient"
                 np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-9, err_msg=group)
 
@@ -93,7 +102,9 @@ def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
         grad_of = lambda form: jax.grad(lambda f: inner_surrogate(policy.log_prob(unravel(f), x, a), adv, valid, form))
         np.testing.assert_allclose(grad_of("ratio")(flat0), grad_of("logprob")(flat0), rtol=1e-10)
         anchor = policy.log_prob(theta0, x, a)
-        weighted = lambda f: -jnp.sum(jnp.where(valid, adv * jnp.exp(policy.log_prob(unravel(f), x, a) - anchor), 0.0)) / 17
+        weighted = lambda f: (
+            -jnp.sum(jnp.where(valid, adv * jnp.exp(policy.log_prob(unravel(f), x, a) - anchor), 0.0)) / 17
+        )
         v = jax.random.normal(jax.random.key(4), flat0.shape)
         hvp = jax.jvp(grad_of("ratio"), (flat0,), (v,))[1]
         eps = 1e-5
@@ -141,7 +152,10 @@ def test_norml_adaptation_cannot_see_rewards():
     adapt = jax.jit(maml.adapt_tasks)
     moved = adapt(params, train._replace(rewards=train.rewards * -3.0 + 1.0))
     same = adapt(params, train)
-    assert any(float(jnp.max(jnp.abs(x - y))) > 1e-6 for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same)))
+    assert any(
+        float(jnp.max(jnp.abs(x - y))) > 1e-6
+        for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same))
+    )
 
 
 def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
@@ -158,8 +172,12 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
     x_train = learner.env.normalize_observation(train.transitions.observations)
     x_test = learner.env.normalize_observation(test.transitions.observations)
     meta_plus_offset = tree_map(jnp.add, params["policy"], params["offset"])
-    np.testing.assert_allclose(train.log_probs, learner.policy.log_prob(params["policy"], x_train, train.transitions.actions), atol=1e-4)
-    np.testing.assert_allclose(test.log_probs, learner.policy.log_prob(meta_plus_offset, x_test, test.transitions.actions), atol=1e-4)
+    np.testing.assert_allclose(
+        train.log_probs, learner.policy.log_prob(params["policy"], x_train, train.transitions.actions), atol=1e-4
+    )
+    np.testing.assert_allclose(
+        test.log_probs, learner.policy.log_prob(meta_plus_offset, x_test, test.transitions.actions), atol=1e-4
+    )
     # and the iteration samples D_train with theta: the offset changes nothing before adaptation
     state = learner.init(jax.random.key(4))
     with_offset = state._replace(params={**state.params, "offset": params["offset"]})

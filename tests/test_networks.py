@@ -53,7 +53,9 @@ def test_advantage_network_reads_next_state_state_action():
     assert net.input_size == 6 and params[0]["w"].shape == (6, 4)
     x, a, xn = jnp.array([[1.0, 2.0]]), jnp.array([[3.0, 4.0]]), jnp.array([[5.0, 6.0]])
     w = params[0]["w"] @ params[1]["w"]  # identity activation: one linear map
-    np.testing.assert_allclose(net(params, x, a, xn), (jnp.array([[5.0, 6.0, 1.0, 2.0, 3.0, 4.0]]) @ w)[:, 0], rtol=1e-5)
+    np.testing.assert_allclose(
+        net(params, x, a, xn), (jnp.array([[5.0, 6.0, 1.0, 2.0, 3.0, 4.0]]) @ w)[:, 0], rtol=1e-5
+    )
 
 
 def test_tanh_mean_squash_bounds_the_mean_to_the_action_box_and_keeps_the_density():
@@ -67,5 +69,7 @@ def test_tanh_mean_squash_bounds_the_mean_to_the_action_box_and_keeps_the_densit
     # the density is the Gaussian around the squashed mean (the action itself is not squashed)
     a = jax.random.normal(jax.random.key(2), (64, 2))
     std = np.exp(np.asarray(params["log_std"]))
-    expected = np.sum(-0.5 * ((np.asarray(a) - np.tanh(raw)) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi), -1)
+    expected = np.sum(
+        -0.5 * ((np.asarray(a) - np.tanh(raw)) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi), -1
+    )
     np.testing.assert_allclose(squashed.log_prob(params, x, a), expected, rtol=1e-5)

@@ -30,7 +30,11 @@ def test_step_matches_closed_form(sparse):
         position = rng.uniform(-2, 2, 2)
         action = rng.normal(0, 1.5, 2)  # often outside [-1, 1]: exercises the clip
         phi = rng.uniform(0, 2 * np.pi)
-        result = step(PointState(jnp.asarray(position, jnp.float32)), jnp.asarray(action, jnp.float32), PointTask(jnp.float32(phi)))
+        result = step(
+            PointState(jnp.asarray(position, jnp.float32)),
+            jnp.asarray(action, jnp.float32),
+            PointTask(jnp.float32(phi)),
+        )
         p, r, done = reference_step(position, action, phi, sparse)
         np.testing.assert_allclose(result.observation, p, atol=1e-5)
         np.testing.assert_allclose(result.reward, r, atol=1e-5)

@@ -38,8 +38,28 @@ def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path):
 
 def test_cli_seeds_and_resume_together(tmp_path, capsys):
     out = tmp_path / "run"
-    args = ["train", "--env", "point-shaped", "--algo", "maml", "--seeds", "1-2", "--iterations", "8", "--num-tasks", "2",
-            "--rollouts-per-task", "3", "--checkpoint-every", "4", "--eval-every", "0", "--out", str(out), "--quiet"]
+    args = [
+        "train",
+        "--env",
+        "point-shaped",
+        "--algo",
+        "maml",
+        "--seeds",
+        "1-2",
+        "--iterations",
+        "8",
+        "--num-tasks",
+        "2",
+        "--rollouts-per-task",
+        "3",
+        "--checkpoint-every",
+        "4",
+        "--eval-every",
+        "0",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(args) == 0
     full = {s: (out / f"seed_{s}" / "metrics.jsonl").read_text() for s in (1, 2)}
     strip = lambda text: [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in text.splitlines()]

@@ -28,7 +28,9 @@ def test_iqm_of_eight_values_is_the_mean_of_their_middle_four():
     assert interquartile_mean(np.reshape(x, (4, 2))) == pytest.approx(4.25)  # [runs, tasks]: over all entries
 
 
-@pytest.mark.parametrize("n, kept", [(10, slice(2, 8)), (7, slice(1, 6)), (5, slice(1, 4)), (3, slice(0, 3)), (1, slice(0, 1))])
+@pytest.mark.parametrize(
+    "n, kept", [(10, slice(2, 8)), (7, slice(1, 6)), (5, slice(1, 4)), (3, slice(0, 3)), (1, slice(0, 1))]
+)
 def test_iqm_drops_floor_n_over_4_from_each_end_as_rliable(n, kept):
     x = np.random.default_rng(n).normal(size=n) * 10
     assert interquartile_mean(x) == pytest.approx(np.sort(x)[kept].mean(), rel=1e-12)
@@ -93,9 +95,15 @@ def test_vectorized_iqm_interval_equals_the_generic_one():
 
 def test_bootstraps_are_deterministic_given_the_seed():
     x, y = np.random.default_rng(6).normal(size=(2, 5, 2))
-    assert stratified_bootstrap_ci(x, np.mean, resamples=200, seed=1) == stratified_bootstrap_ci(x, np.mean, resamples=200, seed=1)
-    assert stratified_bootstrap_ci(x, np.mean, resamples=200, seed=1) != stratified_bootstrap_ci(x, np.mean, resamples=200, seed=2)
-    assert probability_of_improvement_ci(x, y, resamples=200, seed=1) == probability_of_improvement_ci(x, y, resamples=200, seed=1)
+    assert stratified_bootstrap_ci(x, np.mean, resamples=200, seed=1) == stratified_bootstrap_ci(
+        x, np.mean, resamples=200, seed=1
+    )
+    assert stratified_bootstrap_ci(x, np.mean, resamples=200, seed=1) != stratified_bootstrap_ci(
+        x, np.mean, resamples=200, seed=2
+    )
+    assert probability_of_improvement_ci(x, y, resamples=200, seed=1) == probability_of_improvement_ci(
+        x, y, resamples=200, seed=1
+    )
     for a, b in zip(bootstrap_band(x, resamples=200, seed=1), bootstrap_band(x, resamples=200, seed=1)):
         np.testing.assert_array_equal(a, b)
 
@@ -179,26 +187,29 @@ def test_solve_fraction_counts_returns_at_or_above_the_threshold():
     assert solve_fraction([-np.inf, 0.0], -1.0) == 0.5
 
 
-@pytest.mark.parametrize("call, words", [
-    (lambda: interquartile_mean([]), "empty"),
-    (lambda: interquartile_mean([1.0, np.nan]), "NaN"),
-    (lambda: interquartile_mean(["a"]), "numeric"),
-    (lambda: stratified_bootstrap_ci(np.zeros((0, 2)), np.mean), "empty"),
-    (lambda: stratified_bootstrap_ci(np.zeros((2, 2, 2)), np.mean), "[runs, tasks]"),
-    (lambda: stratified_bootstrap_ci([[1.0, 2.0]], np.mean), "at least 2"),
-    (lambda: stratified_bootstrap_ci([1.0, 2.0], np.mean, confidence=1.0), "confidence"),
-    (lambda: stratified_bootstrap_ci([1.0, 2.0], np.mean, resamples=0), "resamples"),
-    (lambda: interquartile_mean_ci([1.0, np.inf]), "infinite"),
-    (lambda: probability_of_improvement(np.zeros((3, 2)), np.zeros((3, 3))), "same number of tasks"),
-    (lambda: probability_of_improvement([], [1.0]), "x is empty"),
-    (lambda: probability_of_improvement_ci([1.0], [1.0, 2.0]), "at least 2"),
-    (lambda: bootstrap_band([1.0, 2.0, 3.0]), "[seeds, points]"),
-    (lambda: bootstrap_band([[1.0, 2.0]]), "at least 2"),
-    (lambda: per_task_mean_and_ci([1.0, 2.0]), "[tasks, episodes]"),
-    (lambda: per_task_mean_and_ci(np.zeros((0, 3))), "empty"),
-    (lambda: solve_fraction([[1.0]], 0.0), "[runs]"),
-    (lambda: solve_fraction([np.nan], 0.0), "NaN"),
-])
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda: interquartile_mean([]), "empty"),
+        (lambda: interquartile_mean([1.0, np.nan]), "NaN"),
+        (lambda: interquartile_mean(["a"]), "numeric"),
+        (lambda: stratified_bootstrap_ci(np.zeros((0, 2)), np.mean), "empty"),
+        (lambda: stratified_bootstrap_ci(np.zeros((2, 2, 2)), np.mean), "[runs, tasks]"),
+        (lambda: stratified_bootstrap_ci([[1.0, 2.0]], np.mean), "at least 2"),
+        (lambda: stratified_bootstrap_ci([1.0, 2.0], np.mean, confidence=1.0), "confidence"),
+        (lambda: stratified_bootstrap_ci([1.0, 2.0], np.mean, resamples=0), "resamples"),
+        (lambda: interquartile_mean_ci([1.0, np.inf]), "infinite"),
+        (lambda: probability_of_improvement(np.zeros((3, 2)), np.zeros((3, 3))), "same number of tasks"),
+        (lambda: probability_of_improvement([], [1.0]), "x is empty"),
+        (lambda: probability_of_improvement_ci([1.0], [1.0, 2.0]), "at least 2"),
+        (lambda: bootstrap_band([1.0, 2.0, 3.0]), "[seeds, points]"),
+        (lambda: bootstrap_band([[1.0, 2.0]]), "at least 2"),
+        (lambda: per_task_mean_and_ci([1.0, 2.0]), "[tasks, episodes]"),
+        (lambda: per_task_mean_and_ci(np.zeros((0, 3))), "empty"),
+        (lambda: solve_fraction([[1.0]], 0.0), "[runs]"),
+        (lambda: solve_fraction([np.nan], 0.0), "NaN"),
+    ],
+)
 def test_bad_input_is_a_value_error_that_says_what_is_wrong(call, words):
     with pytest.raises(ValueError) as error:
         call()

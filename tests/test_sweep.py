@@ -30,8 +30,24 @@ def _journal(out):
 def sweep(tmp_path_factory):
     """One real sweep: 3 trials of tiny point-shaped norml runs, 2 spawned workers, one journal."""
     out = tmp_path_factory.mktemp("sweep") / "s"
-    code = main(["sweep", "--env", "point-shaped", "--algo", "norml", "--trials", "3", "--workers", "2",
-                 "--seed", "5", "--out", str(out), *TINY])
+    code = main(
+        [
+            "sweep",
+            "--env",
+            "point-shaped",
+            "--algo",
+            "norml",
+            "--trials",
+            "3",
+            "--workers",
+            "2",
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+            *TINY,
+        ]
+    )
     return code, out
 
 
@@ -77,8 +93,22 @@ def test_two_workers_fill_one_study(sweep, capsys):
 def test_best_config_trains(sweep, tmp_path, capsys):
     _, out = sweep
     run = tmp_path / "best"
-    code = main(["train", "--env", "point-shaped", "--algo", "norml", "--config", str(out / "best_config.json"),
-                 "--iterations", "1", "--out", str(run), "--quiet"])
+    code = main(
+        [
+            "train",
+            "--env",
+            "point-shaped",
+            "--algo",
+            "norml",
+            "--config",
+            str(out / "best_config.json"),
+            "--iterations",
+            "1",
+            "--out",
+            str(run),
+            "--quiet",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     trained = json.loads((run / "config.json").read_text())["config"]
     best = json.loads((out / "best_config.json").read_text())
@@ -90,7 +120,9 @@ def test_best_config_trains(sweep, tmp_path, capsys):
 def test_rerun_adds_nothing_to_a_full_study(sweep, capsys):
     _, out = sweep
     capsys.readouterr()
-    code = main(["sweep", "--env", "point-shaped", "--algo", "norml", "--trials", "3", "--seed", "5", "--out", str(out), *TINY])
+    code = main(
+        ["sweep", "--env", "point-shaped", "--algo", "norml", "--trials", "3", "--seed", "5", "--out", str(out), *TINY]
+    )
     stdout = capsys.readouterr().out
     assert code == 0 and "3 already in the study" in stdout and "best: trial" in stdout
     assert len(optuna.load_study(study_name="point-shaped-norml", storage=_journal(out)).trials) == 3

@@ -76,8 +76,17 @@ def database_url():
         assert done.returncode == 0, f"{cmd[0]} failed: {done.stderr or done.stdout}"
 
     run(initdb, "-D", str(data), "-A", "trust", "-U", "norml")
-    run(pg_ctl, "-D", str(data), "-w", "-l", str(root / "server.log"),
-        "-o", f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start")
+    run(
+        pg_ctl,
+        "-D",
+        str(data),
+        "-w",
+        "-l",
+        str(root / "server.log"),
+        "-o",
+        f"-p {port} -k {root} -c listen_addresses=127.0.0.1",
+        "start",
+    )
     try:
         yield f"postgresql://norml@127.0.0.1:{port}/postgres"
     finally:
@@ -100,9 +109,29 @@ def fresh_database(database_url):
 @pytest.mark.slow
 def test_two_sweep_commands_share_one_postgres_study(fresh_database, tmp_path):
     def sweep(out, workers):
-        cmd = [sys.executable, "-m", "norml.cli", "sweep", "--env", "point-shaped", "--algo", "norml",
-               "--trials", "6", "--workers", str(workers), "--seed", "3", "--study", "shared",
-               "--storage", fresh_database, "--out", str(out), *TINY]
+        cmd = [
+            sys.executable,
+            "-m",
+            "norml.cli",
+            "sweep",
+            "--env",
+            "point-shaped",
+            "--algo",
+            "norml",
+            "--trials",
+            "6",
+            "--workers",
+            str(workers),
+            "--seed",
+            "3",
+            "--study",
+            "shared",
+            "--storage",
+            fresh_database,
+            "--out",
+            str(out),
+            *TINY,
+        ]
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     machines = [sweep(tmp_path / "a", 2), sweep(tmp_path / "b", 1)]  # started together
@@ -140,7 +169,9 @@ def test_schema_race_is_retried_other_errors_are_not(monkeypatch):
         def __init__(self, url):
             calls.append(url)
             if len(calls) < 3:
-                raise RuntimeError('(psycopg.errors.UniqueViolation) duplicate key value violates unique constraint "pg_type_typname_nsp_index"')
+                raise RuntimeError(
+                    '(psycopg.errors.UniqueViolation) duplicate key value violates unique constraint "pg_type_typname_nsp_index"'
+                )
 
     monkeypatch.setattr(optuna.storages, "RDBStorage", Storage)
     monkeypatch.setattr(time, "sleep", lambda s: None)

@@ -7,6 +7,7 @@ from norml.presets import resolve_config
 from norml.training import train
 from norml.training.loggers import is_timing_key
 
+
 def strip_timing(metrics):
     return [{k: v for k, v in m.items() if not is_timing_key(k)} for m in metrics]
 
@@ -59,8 +60,14 @@ def test_tensorboard_events_and_timing_breakdown(tmp_path):
     post = [v for _, v in sorted(scalars["returns/train_post_adaptation"])]
     np.testing.assert_allclose(post, [m["post_return"] for m in result.metrics], rtol=1e-6)
     assert [s for s, _ in sorted(scalars["returns/heldout_post_adaptation"])] == [3, 6]
-    for tag in ("loss/outer", "parameters/offset_norm", "timing/sampling_seconds", "timing/outer_update_seconds",
-                "speed/env_steps_per_second", "parameters/inner_lr_norm"):
+    for tag in (
+        "loss/outer",
+        "parameters/offset_norm",
+        "timing/sampling_seconds",
+        "timing/outer_update_seconds",
+        "speed/env_steps_per_second",
+        "parameters/inner_lr_norm",
+    ):
         assert tag in scalars, tag
     profiled = [m for m in result.metrics if "time_sampling" in m]
     assert [m["iteration"] for m in profiled] == [3, 6]
@@ -90,7 +97,9 @@ def test_reward_based_and_ablation_presets_learn_on_point_shaped(algo):
     assert np.all(np.isfinite(post))
 
 
-@pytest.mark.parametrize("env, algo", [("cartpole-sensor", "maml"), ("halfcheetah-motor", "maml-offset"), ("point-shaped", "norml")])
+@pytest.mark.parametrize(
+    "env, algo", [("cartpole-sensor", "maml"), ("halfcheetah-motor", "maml-offset"), ("point-shaped", "norml")]
+)
 def test_training_program_calls_no_lapack_kernel(env, algo):
     # jaxlib >= 0.10's batched LAPACK kernels (jnp.linalg.solve) wait on XLA's CPU thread pool
     # from inside it: a vmapped cartpole/cheetah training hung forever on 2 cores. The baseline

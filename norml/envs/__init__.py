@@ -28,6 +28,7 @@ def _halfcheetah(config):
 
     return make_halfcheetah(config)
 
+
 ENV_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
 
@@ -40,10 +41,19 @@ def make(name: str, config: "TrainConfig | None" = None) -> Env:
     try:
         factory = _REGISTRY[name]
     except KeyError:
-        raise UnknownEnvError(
-            f"unknown env {name!r}; choose one of: {', '.join(ENV_NAMES)}"
-        ) from None
+        raise UnknownEnvError(f"unknown env {name!r}; choose one of: {', '.join(ENV_NAMES)}") from None
     return factory(config)
 
 
-__all__ = ["Env", "EnvState", "StepResult", "Task", "PointEnv", "PointTask", "CartpoleSensorEnv", "CartpoleTask", "ENV_NAMES", "make"]
+__all__ = [
+    "Env",
+    "EnvState",
+    "StepResult",
+    "Task",
+    "PointEnv",
+    "PointTask",
+    "CartpoleSensorEnv",
+    "CartpoleTask",
+    "ENV_NAMES",
+    "make",
+]

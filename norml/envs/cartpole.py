@@ -112,6 +112,4 @@ class CartpoleSensorEnv(Env):
             return jnp.stack([x / (2 * X_LIMIT), minus_one, angle / (2 * THETA_LIMIT), minus_one], axis=-1)
         # positions over their failure limits: the biased angle reads up to ~1.8 only near failing
         # under the largest bias; the reference's 24 degrees would halve the resolution near upright
-        return jnp.stack(
-            [x / X_LIMIT, x_dot / X_DOT_SCALE, angle / THETA_LIMIT, theta_dot / THETA_DOT_SCALE], axis=-1
-        )
+        return jnp.stack([x / X_LIMIT, x_dot / X_DOT_SCALE, angle / THETA_LIMIT, theta_dot / THETA_DOT_SCALE], axis=-1)

@@ -100,7 +100,9 @@ class MovePointEnv(_JaxTaskEnv):
     def _reset_to(self, value):
         position = np.asarray(value, np.float32)
         if position.shape != (2,) or not np.all(np.abs(position) <= BOUND):
-            raise ValueError(f"options['state'] must be a position of shape (2,) in [-{BOUND}, {BOUND}]^2, got {value!r}")
+            raise ValueError(
+                f"options['state'] must be a position of shape (2,) in [-{BOUND}, {BOUND}]^2, got {value!r}"
+            )
         return PointState(jnp.asarray(position)), position  # the point env observes its position
 
     def _info(self, state):

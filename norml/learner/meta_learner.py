@@ -268,8 +268,13 @@ class MetaLearner:
 
     # ------------------------------------------------------------------ one meta-iteration
     def sample(
-        self, params: Params, tasks: Task, key: jax.Array, per_task_params: bool,
-        num_rollouts: int | None = None, deterministic: bool = False,
+        self,
+        params: Params,
+        tasks: Task,
+        key: jax.Array,
+        per_task_params: bool,
+        num_rollouts: int | None = None,
+        deterministic: bool = False,
     ) -> Batch:
         c = self.config
         k = num_rollouts or c.rollouts_per_task
@@ -279,8 +284,14 @@ class MetaLearner:
         return jax.vmap(self.adapt, in_axes=(None, 0))(params, train)
 
     def evaluate(
-        self, params: Params, tasks: Task, key: jax.Array, adapt_rollouts: int | None = None,
-        score_episodes: int | None = None, adapt_steps: int = 1, deterministic: bool = False,
+        self,
+        params: Params,
+        tasks: Task,
+        key: jax.Array,
+        adapt_rollouts: int | None = None,
+        score_episodes: int | None = None,
+        adapt_steps: int = 1,
+        deterministic: bool = False,
     ) -> dict[str, jax.Array]:
         """Episode returns [M, E] of the meta-policy and of the policies adapted from K of its rollouts.
 
@@ -322,7 +333,9 @@ class MetaLearner:
             new_params, opt_state = self.apply_gradients(params, state.opt_state, grads)
             stats = {"outer_loss": loss, "grad_norm": optax.tree.norm(grads)}
         else:
-            new_params, opt_state, stats = self.update(params, state.opt_state, train, test, test_advantages, update_key)
+            new_params, opt_state, stats = self.update(
+                params, state.opt_state, train, test, test_advantages, update_key
+            )
         metrics = {
             "pre_return": jnp.mean(episode_returns(train)),
             "post_return": jnp.mean(episode_returns(test)),
@@ -331,11 +344,16 @@ class MetaLearner:
             **self.parameter_summaries(params),
         }
         # the host stops training at the first iteration where this is false (training.train)
-        metrics["parameters_finite"] = jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in jax.tree_util.tree_leaves(new_params)]))
+        metrics["parameters_finite"] = jnp.all(
+            jnp.stack([jnp.all(jnp.isfinite(p)) for p in jax.tree_util.tree_leaves(new_params)])
+        )
         return TrainState(new_params, opt_state, key, state.iteration + 1), metrics
 
     def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:
-        out = {"log_std": jnp.mean(params["policy"]["log_std"]), "inner_lr_norm": optax.tree.norm(self.inner_lr(params))}
+        out = {
+            "log_std": jnp.mean(params["policy"]["log_std"]),
+            "inner_lr_norm": optax.tree.norm(self.inner_lr(params)),
+        }
         if "offset" in params:
             out["offset_norm"] = optax.tree.norm(params["offset"])
         return out

@@ -55,8 +55,9 @@ class WandbLogger:
             import wandb
         except ImportError:
             raise ImportError("wandb_project is set but Weights & Biases is not installed: pip install wandb") from None
-        self.run = wandb.init(project=config.wandb_project, config=config.to_dict(), dir=str(run_dir),
-                              name=run_dir.name, resume="allow")
+        self.run = wandb.init(
+            project=config.wandb_project, config=config.to_dict(), dir=str(run_dir), name=run_dir.name, resume="allow"
+        )
 
     def log(self, row: dict) -> None:
         self.run.log({_GROUPS.get(k, k): v for k, v in row.items() if k != "iteration"}, step=row["iteration"])

@@ -76,7 +76,9 @@ class TrainResult:
         return float(np.mean(values)) if values else float("nan")
 
 
-def make_chunk_runner(learner: MetaLearner, state: TrainState, seeds_axis: bool = False) -> Callable[[TrainState, int], tuple]:
+def make_chunk_runner(
+    learner: MetaLearner, state: TrainState, seeds_axis: bool = False
+) -> Callable[[TrainState, int], tuple]:
     """A jitted (state, n) -> (state, metrics[chunk]) running n <= chunk iterations.
 
     With `seeds_axis` the state carries a leading seed axis and every iteration is vmapped over
@@ -154,13 +156,21 @@ def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[
     def evaluate(state: TrainState) -> list[dict]:
         iteration = int(state.iteration[0] if seeds_axis else state.iteration)
         out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(EVAL_SEED), iteration)))
-        per_seed = [out] if not seeds_axis else [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
+        per_seed = (
+            [out] if not seeds_axis else [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
+        )
         results = []
         for o in per_seed:
             pre, pre_hw = per_task_mean_and_ci(o["pre_returns"])  # [tasks, episodes]: CI over task means
             post, post_hw = per_task_mean_and_ci(o["post_returns"])
-            results.append({"eval_pre_return": pre, "eval_pre_return_ci95": pre_hw,
-                            "eval_post_return": post, "eval_post_return_ci95": post_hw})
+            results.append(
+                {
+                    "eval_pre_return": pre,
+                    "eval_pre_return_ci95": pre_hw,
+                    "eval_post_return": post,
+                    "eval_post_return_ci95": post_hw,
+                }
+            )
         return results
 
     return evaluate
@@ -251,7 +261,9 @@ class _RunLog:
 
     def checkpoint(self, state: TrainState) -> None:
         done, c = int(state.iteration), self.config
-        if self.out is not None and ((c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations):
+        if self.out is not None and (
+            (c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations
+        ):
             checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)
 
     def close(self) -> None:
@@ -273,7 +285,9 @@ def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) 
     state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
     kept = _read_metrics(out / "metrics.jsonl", int(state.iteration))
     if len(kept) != int(state.iteration):
-        raise RunDirError(f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}")
+        raise RunDirError(
+            f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}"
+        )
     write_json_atomic(out / "config.json", run_metadata(config))  # overrides given on resume are recorded
     tmp = out / "metrics.jsonl.tmp"
     tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
@@ -287,7 +301,9 @@ def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, see
     resume_dir = out.parent if seed is not None and out is not None else out  # seeds resume together
     hint = f" (resume with: norml train --resume {resume_dir} --outer-lr SMALLER)" if good else ""
     which = f" (seed {seed})" if seed is not None else ""
-    return NonFiniteError(f"non-finite value in {bad[1]} at iteration {iteration}{which}: training stopped{where}{hint}")
+    return NonFiniteError(
+        f"non-finite value in {bad[1]} at iteration {iteration}{which}: training stopped{where}{hint}"
+    )
 
 
 def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list[_RunLog], seeds_axis: bool, on_chunk):
@@ -296,7 +312,9 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
     compile_seconds = 0.0
     state = states
     try:
-        for chunk_index, (state, runs, seconds) in enumerate(iterate_training(configs[0], states, len(configs) if seeds_axis else None)):
+        for chunk_index, (state, runs, seconds) in enumerate(
+            iterate_training(configs[0], states, len(configs) if seeds_axis else None)
+        ):
             if chunk_index == 0:
                 compile_seconds = seconds  # the first call compiles (and runs one chunk)
             elapsed = time.perf_counter() - start
@@ -306,7 +324,9 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
                 log.write(rows if cut is None else rows[:cut], elapsed)  # seeds stay aligned
             if cut is not None:
                 i = next(i for i, b in enumerate(bads) if b is not None and b[0] == cut)
-                raise _nonfinite_error(bads[i], runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None)
+                raise _nonfinite_error(
+                    bads[i], runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None
+                )
             for i, log in enumerate(logs):
                 log.checkpoint(jax.tree_util.tree_map(lambda a: a[i], state) if seeds_axis else state)
             if on_chunk is not None:
