@@ -15,6 +15,7 @@ numbers drift by 20-40 % between runs on shared machines.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -94,7 +95,7 @@ def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats:
     for name, state, axis in (("single", single, False), ("vmapped", stacked, True)):
         compiled = make_chunk_runner(learner, state, seeds_axis=axis).lower(state, iterations).compile()
         jax.block_until_ready(compiled(state, iterations))
-        times[name] = _best_of(lambda: compiled(state, iterations), repeats) / iterations
+        times[name] = _best_of(functools.partial(compiled, state, iterations), repeats) / iterations
     return {
         "env": env,
         "algo": algo,
@@ -174,8 +175,10 @@ def main() -> None:
                 row = seeds_speedup(env, algo, args.seeds_speedup, args.iterations, args.repeats)
                 rows.append(row)
                 print(
-                    f"{args.seeds_speedup} seeds vmapped, {env} {algo}: {row['s_per_iteration_all_seeds_vmapped']} s/iteration "
-                    f"against {row['s_per_iteration_one_seed']} for one seed: {row['speedup_over_sequential']}x over sequential",
+                    f"{args.seeds_speedup} seeds vmapped, {env} {algo}: "
+                    f"{row['s_per_iteration_all_seeds_vmapped']} s/iteration against "
+                    f"{row['s_per_iteration_one_seed']} for one seed: "
+                    f"{row['speedup_over_sequential']}x over sequential",
                     flush=True,
                 )
     if args.whole_process:

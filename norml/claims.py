@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -53,7 +53,8 @@ class Results:
 
     def runs(self, experiment: str) -> dict[str, list[Run]]:
         if experiment not in self._runs:
-            folder, groups = self.root / experiment, {}
+            folder = self.root / experiment
+            groups: dict[str, list[Run]] = {}
             # an experiment folder that exists but cannot be read is an error (FiguresError), not "not run"
             if folder.is_dir() and any(folder.iterdir()):
                 for run in find_runs([folder]):
@@ -111,7 +112,10 @@ def _faster(runs_x, runs_y, threshold) -> tuple[str, str]:
     x = [-first_solved(r, threshold) for r in runs_x]
     y = [-first_solved(r, threshold) for r in runs_y]
     text, status = compare(x, y)
-    iqm = lambda v: fmt(-statistics.interquartile_mean(v), 0) if v else "n/a"
+
+    def iqm(v):
+        return fmt(-statistics.interquartile_mean(v), 0) if v else "n/a"
+
     return f"first iteration >= {threshold:g}: IQM {iqm(x)} vs {iqm(y)}; {text}", status
 
 
@@ -232,7 +236,7 @@ def _rollouts(results):
     counts = data["rollout_counts"]
     parts, ok = [], True
     for algo, wants_one in (("norml", True), ("maml", False)):
-        post = dict(zip(counts, algos[algo]["post_mean"]))
+        post = dict(zip(counts, algos[algo]["post_mean"], strict=False))
         best = max(post.values())
         enough = [k for k in counts if post[k] >= 0.9 * best] if best > 0 else []
         fewest = min(enough) if enough else None
@@ -250,7 +254,10 @@ def _cheetah_speed(results):
     runs = _need(results, "fig6a", ("norml", "maml")) or _need(results, "fig7", ("norml", "maml"))
     if runs is None:
         return "", NOT_RUN
-    area = lambda r: float(np.mean([row["eval_post_return"] for row in r.metrics if "eval_post_return" in row]))
+
+    def area(r):
+        return float(np.mean([row["eval_post_return"] for row in r.metrics if "eval_post_return" in row]))
+
     final_text, final_status = compare(finals(runs["norml"]), finals(runs["maml"]))
     if len(runs["norml"]) < 2 or len(runs["maml"]) < 2:
         fx, fy = finals(runs["norml"]), finals(runs["maml"])

@@ -264,7 +264,7 @@ def _train(args) -> int:
         f"{first.wall_seconds:.1f} s (first call incl. compile {first.compile_seconds:.1f} s), {steps:,} env steps "
         f"({steps / max(first.wall_seconds, 1e-9):,.0f}/s)"
     )
-    for seed, result in zip(seeds or [config.seed], results):
+    for seed, result in zip(seeds or [config.seed], results, strict=True):
         window = min(50, len(result.metrics))
         print(
             f"  seed {seed}: pre_return {result.final('pre_return', window):.4f}, "

@@ -113,7 +113,7 @@ def read_transitions(path: str | Path) -> dict:
 
 def run_adapt(args) -> int:
     CliError, errors = _errors()
-    from norml.deploy import Agent, AdaptedPolicy, is_policy_dir, load
+    from norml.deploy import AdaptedPolicy, Agent, is_policy_dir, load
 
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -174,7 +174,7 @@ def run_rollout(args) -> int:
         raise CliError(str(exc)) from None
     gym_id, task_kwarg, fixed, _ = GYM_ENVS[env_name]
     env = gymnasium.make(gym_id, **{task_kwarg: task}, **fixed)
-    obs_size, act_size = env.observation_space.shape[0], env.action_space.shape[0]
+    obs_size, act_size = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)
     if (obs_size, act_size) != (policy.observation_size, policy.action_size):
         env.close()
         raise CliError(

@@ -9,8 +9,8 @@ def add_parsers(sub) -> None:
         help="draw the paper's figures (PNG, PDF, data as JSON, report.md) from run directories",
         description=(
             "Draw learning curves (mean and 95 % bootstrap band over seeds), the point agent's learned "
-            "advantage against the action angle at each checkpoint, rollout trajectories with and without the offset, the "
-            "half cheetah's pitch distribution and post-update return against adaptation rollouts, "
+            "advantage against the action angle at each checkpoint, rollout trajectories with and without the "
+            "offset, the half cheetah's pitch distribution and post-update return against adaptation rollouts, "
             "from the runs given. RUN_DIR is a run directory or a folder holding run directories one "
             "or two levels down; runs are grouped by (env, algo) and their seeds averaged; "
             "FIGDIR/summary.json and report.md give each seed's final held-out return with IQM, "
@@ -59,7 +59,8 @@ def run_figures(args) -> int:
     except FiguresError as exc:
         raise CliError(str(exc)) from None
     print(
-        f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} (see report.md, summary.json)"
+        f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} "
+        "(see report.md, summary.json)"
     )
     for name, files in result["figures"].items():
         print(f"  {name}: {', '.join(files)}")

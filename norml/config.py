@@ -98,7 +98,7 @@ class TrainConfig:
     # execution
     iterations_per_call: int = _doc("iterations per compiled call (logging granularity)", default=10)
 
-    def replace(self, **changes) -> "TrainConfig":
+    def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -50,7 +50,7 @@ class DeployError(ValueError):
 
 
 # ---------------------------------------------------------------------------------- policies
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_act(policy: GaussianPolicy, env):
     """jit(observation -> action), compiled once per network and env, shared by all policies."""
 
@@ -169,7 +169,7 @@ class AdaptedPolicy:
         return out
 
     @classmethod
-    def load(cls, directory: str | Path) -> "AdaptedPolicy":
+    def load(cls, directory: str | Path) -> AdaptedPolicy:
         """Read a directory written by `save`, refusing a tampered or incompatible one."""
         directory = Path(directory)
         where = f"adapted policy {str(directory)!r}"
@@ -195,7 +195,8 @@ class AdaptedPolicy:
             raise DeployError(f"{where}: cannot read {POLICY_ARRAYS} ({exc.strerror})") from None
         _, template = _policy_template(config)
         params = ckpt.decode_tree(payload, meta.get("arrays_sha256"), template, where, DeployError)
-        source = meta.get("source") if isinstance(meta.get("source"), dict) else {}
+        source = meta.get("source")
+        source = source if isinstance(source, dict) else {}
         return cls(config, params, adapted=bool(meta.get("adapted")), source={**source, "loaded_from": str(directory)})
 
     def __repr__(self) -> str:
@@ -219,7 +220,7 @@ def _numeric(value, name: str) -> np.ndarray:
 
 def _float_array(value, name: str, lead: tuple[int, ...] | None, size: int | None) -> np.ndarray:
     array = _numeric(value, name)
-    want = "(N, {0}) or (K, H, {0})".format(size) if size is not None else "(N,) or (K, H)"
+    want = f"(N, {size}) or (K, H, {size})" if size is not None else "(N,) or (K, H)"
     ndim_ok = array.ndim in ((2, 3) if size is not None else (1, 2))
     if not ndim_ok or (size is not None and array.shape[-1] != size):
         raise DeployError(f"{name} must have shape {want}, got {array.shape}")
@@ -266,7 +267,13 @@ def transitions_from_arrays(
         rew = rew[None] if rew is not None else None
     if rew is not None:
         rew = np.where(mask, rew, 0.0).astype(_FLOAT)
-    return Transitions(obs, act, nxt, mask), rew
+    return Transitions(_host(obs), _host(act), _host(nxt), _host(mask)), rew
+
+
+def _host(array: np.ndarray) -> jax.Array:
+    """A numpy array where the containers (Transitions, Batch) declare jax.Array: deploy keeps them
+    on the host, and the jitted adaptation step takes numpy arrays as they are."""
+    return cast(jax.Array, array)
 
 
 # ---------------------------------------------------------------------------------- the agent
@@ -330,7 +337,7 @@ class Agent:
         if rew is None:
             rew = np.zeros(transitions.valid.shape, _FLOAT)  # a placeholder the reward-free step never reads
         zeros = np.zeros(transitions.valid.shape, _FLOAT)
-        batch = Batch(transitions, rew, np.zeros(transitions.valid.shape, bool), zeros, {})
+        batch = Batch(transitions, _host(rew), _host(np.zeros(transitions.valid.shape, bool)), _host(zeros), {})
         m = self.config.num_tasks
         tiled = jax.tree_util.tree_map(lambda a: np.ascontiguousarray(np.broadcast_to(a[None], (m, *a.shape))), batch)
         adapted = self._adapt(self.params, tiled)
@@ -344,7 +351,7 @@ def is_policy_dir(path: str | Path) -> bool:
     return (Path(path) / POLICY_META).is_file()
 
 
-def load(path: str | Path, checkpoint: int | None = None) -> "Agent | AdaptedPolicy":
+def load(path: str | Path, checkpoint: int | None = None) -> Agent | AdaptedPolicy:
     """An Agent from a run directory (its latest checkpoint, or iteration `checkpoint`), or the
     AdaptedPolicy saved in an adapted-policy directory."""
     path = Path(path)

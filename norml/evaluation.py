@@ -47,10 +47,13 @@ def evaluate_run(
     n = num_tasks or config.eval_tasks
     tasks = learner.env.heldout_tasks(n)
     e = score_episodes or config.rollouts_per_task
+
+    def evaluator(k: int):
+        return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic))
+
     rows = []
     for k in adapt_rollouts:
-        run = jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic))
-        out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(seed), k)))
+        out = jax.device_get(evaluator(k)(state.params, jax.random.fold_in(jax.random.key(seed), k)))
         pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
         post, post_hw = per_task_mean_and_ci(out["post_returns"])
         rows.append(

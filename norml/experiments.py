@@ -8,9 +8,10 @@ from their checkpoints, missing ones start.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from norml.algorithms import ALGORITHM_NAMES
 
@@ -123,7 +124,8 @@ def run_experiment(
             log(f"{algo}: done ({len(seeds)} seeds), skipped")
             continue
         log(
-            f"{algo}: {'resuming' if state == 'resume' else 'training'} {len(seeds)} seed(s) x {config.iterations} iterations"
+            f"{algo}: {'resuming' if state == 'resume' else 'training'} "
+            f"{len(seeds)} seed(s) x {config.iterations} iterations"
         )
         # an interrupted start with no checkpoint yet is begun anew (force)
         train_seeds(config, list(seeds), target, force=state == "restart", resume=state == "resume")

@@ -26,11 +26,13 @@ A run is a directory with config.json ({"config": {...}}) and metrics.jsonl; the
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -205,7 +207,7 @@ class _Learners:
     def __init__(self):
         self._cache: dict[Any, Any] = {}
 
-    def get(self, config: TrainConfig, name: str, build: Callable):
+    def get(self, config: TrainConfig, name: Hashable, build: Callable[[Any], Any] | None):
         from norml.learner import MetaLearner
 
         key = (config.replace(seed=0), name)
@@ -219,6 +221,13 @@ class _Learners:
 
     def learner(self, config: TrainConfig):
         return self.get(config, None, None)
+
+
+def _jit_evaluate(learner, rollouts: int, tasks):
+    """The learner's held-out evaluation adapting from `rollouts` rollouts, jitted."""
+    import jax
+
+    return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, rollouts, learner.config.rollouts_per_task))
 
 
 def _load_checkpoint(run: Run, step: int | None = None):
@@ -252,7 +261,7 @@ def _skip(skipped: list[str], report: list[str], figure: str, reason: str) -> No
 
 def _first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...]) -> dict[str, Run]:
     """algo -> its first run (the lowest seed) that has a checkpoint, for the algos that have one."""
-    chosen = {}
+    chosen: dict[str, Run] = {}
     for algo in algos:
         with_checkpoint = [r for r in groups.get(algo, []) if _has_checkpoint(r)]
         if with_checkpoint:
@@ -344,7 +353,7 @@ def advantage_data(run: Run, learners: _Learners, max_checkpoints: int = MAX_ADV
     learner = learners.learner(run.config)
     degrees = np.arange(ADVANTAGE_ANGLES, dtype=np.float64) * (360.0 / ADVANTAGE_ANGLES)
     transitions = _advantage_inputs(learner.env, jnp.asarray(np.deg2rad(degrees), jnp.float32))
-    compute = learners.get(run.config, "advantage", lambda l: jax.jit(lambda p, t: l.learned_advantages(p, t)))
+    compute = learners.get(run.config, "advantage", lambda lrn: jax.jit(lambda p, t: lrn.learned_advantages(p, t)))
     available = checkpoint.available(run.path)
     steps = _pick(available, max_checkpoints)
     curves = []
@@ -498,13 +507,7 @@ def rollout_count_data(
             tasks = learners.learner(c).env.heldout_tasks(c.eval_tasks)
             post_row, pre_row = [], []
             for k in counts:
-                fn = learners.get(
-                    c,
-                    ("evaluate", k),
-                    lambda l, k=k, tasks=tasks: jax.jit(
-                        lambda p, key: l.evaluate(p, tasks, key, k, l.config.rollouts_per_task)
-                    ),
-                )
+                fn = learners.get(c, ("evaluate", k), functools.partial(_jit_evaluate, rollouts=k, tasks=tasks))
                 out = jax.device_get(fn(state.params, jax.random.fold_in(jax.random.key(seed), k)))
                 post_row.append(float(np.mean(out["post_returns"])))
                 pre_row.append(float(np.mean(out["pre_returns"])))
@@ -588,7 +591,7 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
     cmap = plt.get_cmap("viridis")
     for ax in axes.flat[n:]:
         ax.set_visible(False)
-    for ax, d in zip(axes.flat, runs_data):
+    for ax, d in zip(axes.flat, runs_data, strict=False):  # the grid may have spare axes
         # Cartesian, not the paper's polar radius = A: a polar radius cannot show A < 0 truthfully
         ax.axhline(0.0, color="black", lw=0.8)
         for j, c in enumerate(d["checkpoints"]):
@@ -624,8 +627,8 @@ def draw_trajectories(runs_data: list[dict], env: str, out: Path, name: str) -> 
     from norml.envs.point import BOUND, GOAL
 
     fig, axes = plt.subplots(len(runs_data), 3, figsize=(10, 3.4 * len(runs_data)), squeeze=False)
-    for row, d in zip(axes, runs_data):
-        for ax, panel in zip(row, ("meta", "meta_offset", "fine_tuned")):
+    for row, d in zip(axes, runs_data, strict=True):
+        for ax, panel in zip(row, ("meta", "meta_offset", "fine_tuned"), strict=True):
             ax.set_xlim(-BOUND, BOUND)
             ax.set_ylim(-BOUND, BOUND)
             ax.set_aspect("equal")
@@ -695,7 +698,7 @@ def draw_rollout_counts(data: dict, out: Path, name: str) -> list[str]:
 
 # ---------------------------------------------------------------------------------- the report
 def _band_cells(low: list | None, high: list | None, j: int) -> list[str]:
-    return ["n/a (one seed)"] * 2 if low is None else [fmt(low[j]), fmt(high[j])]
+    return ["n/a (one seed)"] * 2 if low is None or high is None else [fmt(low[j]), fmt(high[j])]
 
 
 def _write_json(out: Path, name: str, data: dict) -> str:
@@ -777,7 +780,7 @@ def make_figures(
                 ["iteration", "mean", "95 % band low", "95 % band high"],
                 [
                     [str(i), fmt(m)] + _band_cells(d["band_low"], d["band_high"], j)
-                    for j, (i, m) in enumerate(zip(d["iterations"], d["mean"]))
+                    for j, (i, m) in enumerate(zip(d["iterations"], d["mean"], strict=True))
                 ],
             )
             report.append("")
@@ -847,14 +850,14 @@ def make_figures(
     for env in envs:
         if env not in POINT_ENVS:
             continue
-        chosen = list(_first_with_checkpoint(by_env[env], ("norml", "maml-laf")).values())
-        if not chosen:
+        traced = list(_first_with_checkpoint(by_env[env], ("norml", "maml-laf")).values())
+        if not traced:
             continue
         any_trajectories = True
         name = f"trajectories_{env}"
-        missing = [a for a in ("norml", "maml-laf") if a not in {r.algo for r in chosen}]
+        missing = [a for a in ("norml", "maml-laf") if a not in {r.algo for r in traced}]
         log(f"drawing {name}")
-        runs_data = [trajectory_data(r, learners, seed) for r in chosen]
+        runs_data = [trajectory_data(r, learners, seed) for r in traced]
         data = {"figure": "trajectories", "env": env, "seed": seed, "runs": runs_data}
         figures[name] = draw_trajectories(runs_data, env, out, name) + [_write_json(out, name, data)]
         report += [
@@ -938,14 +941,14 @@ def make_figures(
     report += ["## Post-update return against adaptation rollouts, NoRML vs MAML (Fig. 7)", ""]
     any_counts = False
     for env in envs:
-        chosen = {algo: [r for r in by_env[env].get(algo, []) if _has_checkpoint(r)] for algo in ("norml", "maml")}
-        chosen = {a: rs for a, rs in chosen.items() if rs}
-        if not chosen:
+        counted = {algo: [r for r in by_env[env].get(algo, []) if _has_checkpoint(r)] for algo in ("norml", "maml")}
+        counted = {a: rs for a, rs in counted.items() if rs}
+        if not counted:
             continue
         any_counts = True
         name = f"rollout_counts_{env}"
         log(f"drawing {name} (K = {', '.join(map(str, rollout_counts))})")
-        data = rollout_count_data(env, chosen, learners, tuple(rollout_counts), seed)
+        data = rollout_count_data(env, counted, learners, tuple(rollout_counts), seed)
         figures[name] = draw_rollout_counts(data, out, name) + [_write_json(out, name, data)]
         report += [
             f"### {env}",
@@ -954,8 +957,8 @@ def make_figures(
             "tasks, adapted from K rollouts of the meta-policy, scored over rollouts_per_task episodes)",
             "",
         ]
-        if len(chosen) < 2:
-            report += [f"- no {'maml' if 'norml' in chosen else 'norml'} run with checkpoints: one curve only", ""]
+        if len(counted) < 2:
+            report += [f"- no {'maml' if 'norml' in counted else 'norml'} run with checkpoints: one curve only", ""]
         for algo, d in data["algorithms"].items():
             report.append(f"{d['label']} ({algo}), seeds {d['seeds']}, band: {d['band']}:")
             report.append("")
@@ -963,7 +966,9 @@ def make_figures(
                 ["K", "pre-update mean", "post-update mean", "95 % band low", "95 % band high"],
                 [
                     [str(k), fmt(p), fmt(m)] + _band_cells(d["post_band_low"], d["post_band_high"], j)
-                    for j, (k, p, m) in enumerate(zip(data["rollout_counts"], d["pre_mean"], d["post_mean"]))
+                    for j, (k, p, m) in enumerate(
+                        zip(data["rollout_counts"], d["pre_mean"], d["post_mean"], strict=True)
+                    )
                 ],
             )
             report.append("")

@@ -6,9 +6,11 @@ inner-loop update, Adam, checkpointing) treats them as ordinary pytrees.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,8 +27,9 @@ ACTIVATIONS = {
 def init_mlp(key: jax.Array, sizes: Sequence[int], init_std: float) -> list[dict]:
     """Dense layers `sizes[0] -> ... -> sizes[-1]`: truncated-normal weights, zero biases."""
     layers = []
-    for key, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
-        w = init_std * jax.random.truncated_normal(key, -2.0, 2.0, (n_in, n_out))
+    layer_keys = jax.random.split(key, len(sizes) - 1)
+    for layer_key, (n_in, n_out) in zip(layer_keys, itertools.pairwise(sizes), strict=True):
+        w = init_std * jax.random.truncated_normal(layer_key, -2.0, 2.0, (n_in, n_out))
         layers.append({"w": w, "b": jnp.zeros(n_out)})
     return layers
 

@@ -66,7 +66,10 @@ def rollout_task(
         x = env.normalize_observation(observations)
         actions, log_probs = policy.act_with_noise(params, x, noise)  # batched over the K rollouts
         result = jax.vmap(env.step, in_axes=(0, 0, None))(states, actions, task)
-        keep = lambda new, old: jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 1)), new, old)
+
+        def keep(new, old):
+            return jnp.where(alive.reshape(alive.shape + (1,) * (new.ndim - 1)), new, old)
+
         next_states = jax.tree_util.tree_map(keep, result.state, states)
         next_observations = keep(result.observation, observations)
         rewards = jnp.where(alive, result.reward, 0.0)
@@ -104,5 +107,8 @@ def rollout_tasks(
     """
     num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
     keys = jax.random.split(key, num_tasks)
-    fn = lambda p, t, k: rollout_task(env, policy, p, t, k, num_rollouts, horizon, deterministic)
+
+    def fn(p, t, k):
+        return rollout_task(env, policy, p, t, k, num_rollouts, horizon, deterministic)
+
     return jax.vmap(fn, in_axes=(0 if per_task_params else None, 0, 0))(params, tasks, keys)

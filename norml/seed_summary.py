@@ -10,6 +10,7 @@ rows of metrics.jsonl), so this module needs nothing from figures.py.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from norml import statistics
 
@@ -71,7 +72,7 @@ def algorithm_summary(runs: list, threshold: float | None) -> dict:
         paths.append(str(run.path))
         iterations.append(final[0])
         finals.append(final[1])
-    out = {
+    out: dict[str, Any] = {
         "seeds": seeds,
         "runs": paths,
         "iterations": iterations,
@@ -165,7 +166,9 @@ def report_lines(summary: dict, label: dict[str, str]) -> list[str]:
         rows, stat_rows = [], []
         for algo, d in e["algorithms"].items():
             solved = d["solved"] or [None] * len(d["seeds"])
-            for seed, iteration, value, ok in zip(d["seeds"], d["iterations"], d["final_eval_post_return"], solved):
+            for seed, iteration, value, ok in zip(
+                d["seeds"], d["iterations"], d["final_eval_post_return"], solved, strict=True
+            ):
                 rows.append(
                     [
                         label.get(algo, algo),
@@ -189,7 +192,8 @@ def report_lines(summary: dict, label: dict[str, str]) -> list[str]:
             )
             if len(set(d["iterations"])) > 1:
                 lines += [
-                    f"- {label.get(algo, algo)}: the seeds' final evaluations are at different iterations {d['iterations']}",
+                    f"- {label.get(algo, algo)}: the seeds' final evaluations are at different iterations "
+                    f"{d['iterations']}",
                     "",
                 ]
         lines += markdown_table(["algorithm", "seed", "iteration", "final eval_post_return", "solved"], rows) + [""]

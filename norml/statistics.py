@@ -14,7 +14,8 @@ is a deterministic function of its inputs and seed. Intervals are percentile int
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from scipy import stats
@@ -116,6 +117,12 @@ def stratified_resample_indices(runs: int, tasks: int, resamples: int, rng: np.r
     return rng.integers(0, runs, size=(resamples, runs, tasks))
 
 
+def _indices_for(scores: np.ndarray, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """`stratified_resample_indices` for scores [runs, tasks]."""
+    runs, tasks = scores.shape
+    return stratified_resample_indices(runs, tasks, resamples, rng)
+
+
 def _resample(scores: np.ndarray, indices: np.ndarray) -> np.ndarray:
     """scores [runs, tasks] resampled by indices [B, runs, tasks] -> [B, runs, tasks]."""
     return scores[indices, np.arange(scores.shape[1])]
@@ -138,7 +145,7 @@ def stratified_bootstrap_ci(
     """
     a = _scores(scores, "scores", min_runs=2)
     _check_bootstrap(confidence, resamples)
-    indices = stratified_resample_indices(*a.shape, resamples, np.random.default_rng(seed))
+    indices = _indices_for(a, resamples, np.random.default_rng(seed))
     values = np.array([float(statistic(s)) for s in _resample(a, indices)])
     low, high = _percentiles(values, confidence)
     return Interval(float(statistic(a)), float(low), float(high))
@@ -151,7 +158,7 @@ def interquartile_mean_ci(
     IQM of all resamples computed in one vectorized call."""
     a = _scores(scores, "scores", min_runs=2)
     _check_bootstrap(confidence, resamples)
-    indices = stratified_resample_indices(*a.shape, resamples, np.random.default_rng(seed))
+    indices = _indices_for(a, resamples, np.random.default_rng(seed))
     values = stats.trim_mean(_resample(a, indices).reshape(resamples, -1), 0.25, axis=1)
     low, high = _percentiles(values, confidence)
     return Interval(interquartile_mean(a), float(low), float(high))
@@ -193,9 +200,9 @@ def probability_of_improvement_ci(
     a, b = _paired_scores(x, y, min_runs=2)
     _check_bootstrap(confidence, resamples)
     rng = np.random.default_rng(seed)
-    xs = _resample(a, stratified_resample_indices(*a.shape, resamples, rng))
-    ys = _resample(b, stratified_resample_indices(*b.shape, resamples, rng))
-    values = np.array([_improvement(xr, yr) for xr, yr in zip(xs, ys)])
+    xs = _resample(a, _indices_for(a, resamples, rng))
+    ys = _resample(b, _indices_for(b, resamples, rng))
+    values = np.array([_improvement(xr, yr) for xr, yr in zip(xs, ys, strict=True)])
     low, high = _percentiles(values, confidence)
     return Interval(_improvement(a, b), float(low), float(high))
 

@@ -52,7 +52,7 @@ class SweepError(ConfigError):
     """A sweep that cannot start (printed as one `norml: error:` line, exit 2)."""
 
 
-def import_optuna():
+def import_optuna() -> Any:  # the optuna module (an optional dependency)
     try:
         import optuna
     except ImportError:
@@ -97,7 +97,8 @@ def parse_range(text: str, space: dict[str, Range]) -> Range:
         raise SweepError(f"--range {name!r}: only {', '.join(SWEPT)} are swept")
     if name not in space:
         raise SweepError(
-            f"--range {name!r}: {name} is not swept here (held fixed by the algorithm or a --{name.replace('_', '-')} flag)"
+            f"--range {name!r}: {name} is not swept here "
+            f"(held fixed by the algorithm or a --{name.replace('_', '-')} flag)"
         )
     try:
         low, high = (float(v) for v in bounds.split(":"))
@@ -166,7 +167,9 @@ def make_sampler(kind: str, seed: int, worker: int):
     if kind == "tpe":
         return optuna.samplers.TPESampler(seed=seed * 1009 + worker, constant_liar=True)
 
-    class TrialSeededRandomSampler(optuna.samplers.BaseSampler):
+    base_sampler: Any = optuna.samplers.BaseSampler  # a class from the optional optuna module
+
+    class TrialSeededRandomSampler(base_sampler):
         def infer_relative_search_space(self, study, trial):
             return {}
 
@@ -329,7 +332,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         return "-" if v is None else format(v, spec)
 
     lines = [
-        f"{'trial':>5}  {'state':<8}  {'objective':>10}  {'outer_lr':>10}  {'inner_lr_init':>13}  {'log_std_init':>12}  {'seconds':>7}"
+        f"{'trial':>5}  {'state':<8}  {'objective':>10}  {'outer_lr':>10}  "
+        f"{'inner_lr_init':>13}  {'log_std_init':>12}  {'seconds':>7}"
     ]
     for r in rows:
         lines.append(

@@ -76,15 +76,17 @@ def diagnose(path: Path) -> dict:
     train = learner.sample(params["policy"], tasks, train_key, per_task_params=False)
     adapted, adapt_vjp = jax.vjp(lambda p: learner.adapt_tasks(p, train), params)
     test = learner.sample(adapted, tasks, test_key, per_task_params=True)
-    fit64 = lambda batch, i: float64_advantages(
-        np.asarray(learner.env.normalize_observation(batch.transitions.observations[i])),
-        batch.rewards[i],
-        batch.transitions.valid[i],
-        c.discount,
-        c.horizon,
-        c.baseline_ridge,
-        c.whiten_baseline_targets,
-    )
+
+    def fit64(batch, i):
+        return float64_advantages(
+            np.asarray(learner.env.normalize_observation(batch.transitions.observations[i])),
+            batch.rewards[i],
+            batch.transitions.valid[i],
+            c.discount,
+            c.horizon,
+            c.baseline_ridge,
+            c.whiten_baseline_targets,
+        )
 
     inner_fit = learner.algorithm.adapts and not learner.algorithm.learned_advantage
     adapted64, adapt_vjp64 = adapted, adapt_vjp
@@ -92,7 +94,10 @@ def diagnose(path: Path) -> dict:
         inner = jnp.asarray(np.stack([fit64(train, i)[0] for i in range(c.num_tasks)]), jnp.float32)
         if c.normalize_inner_advantages:
             inner = jax.vmap(normalize_advantages)(inner, train.valid)
-        step = lambda p: jax.vmap(lambda b, a: learner._inner_step(p, b.transitions, a))(train, inner)
+
+        def step(p):
+            return jax.vmap(lambda b, a: learner._inner_step(p, b.transitions, a))(train, inner)
+
         adapted64, adapt_vjp64 = jax.vjp(step, params)
 
     outer32 = jax.vmap(learner.outer_advantages)(test)
@@ -115,12 +120,17 @@ def diagnose(path: Path) -> dict:
         outer64 = jax.vmap(normalize_advantages)(outer64, test.valid)
 
     def meta_gradient(advantages, adapted, vjp):
-        surrogate = lambda a: jnp.mean(jax.vmap(learner.adapted_surrogate)(a, test, advantages))
+        def surrogate(a):
+            return jnp.mean(jax.vmap(learner.adapted_surrogate)(a, test, advantages))
+
         return _flat(vjp(jax.grad(surrogate)(adapted))[0])
 
     g32, g64 = meta_gradient(outer32, adapted, adapt_vjp), meta_gradient(outer64, adapted64, adapt_vjp64)
     x = learner.env.normalize_observation(train.transitions.observations)
-    biggest = lambda mu: float(jnp.mean(jnp.max(jnp.abs(mu), -1)[train.valid]))
+
+    def biggest(mu):
+        return float(jnp.mean(jnp.max(jnp.abs(mu), -1)[train.valid]))
+
     row = {
         "run": str(path.parent.parent),
         "env": c.env,

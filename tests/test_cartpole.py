@@ -12,9 +12,9 @@ from norml import envs
 from norml.config import TrainConfig
 from norml.envs.cartpole import (
     MAX_BIAS,
+    THETA_DOT_SCALE,
     THETA_LIMIT,
     X_DOT_SCALE,
-    THETA_DOT_SCALE,
     CartpoleSensorEnv,
     CartpoleState,
     CartpoleTask,
@@ -68,11 +68,11 @@ def test_one_step_matches_gymnasium_along_trajectories(env, gym_cartpole):
     task = one_task(7.0)
     states = rng.uniform(-0.05, 0.05, (40, 4))
     checked = 0
-    for t in range(150):
+    for _ in range(150):
         actions = rng.uniform(-1.3, 1.3, (40, 1))  # beyond +-1 too: the env must clip to +-10 N
         forces = 10.0 * np.clip(actions[:, 0], -1, 1)
         result = step(CartpoleState(jnp.asarray(states, jnp.float32)), jnp.asarray(actions, jnp.float32), task)
-        expected = np.stack([gym_step(gym_cartpole, s, f) for s, f in zip(states, forces)])
+        expected = np.stack([gym_step(gym_cartpole, s, f) for s, f in zip(states, forces, strict=True)])
         np.testing.assert_allclose(np.asarray(result.state.physics), expected, atol=STEP_ATOL, rtol=STEP_RTOL)
         gym_done = (np.abs(expected[:, 0]) > 2.4) | (np.abs(expected[:, 2]) > THETA_LIMIT)
         np.testing.assert_array_equal(np.asarray(result.terminated), gym_done)
@@ -164,7 +164,7 @@ def test_bias_changes_only_the_angle_reading(env):
 
 def test_tasks(env):
     bias = np.asarray(env.sample_tasks(jax.random.key(0), 5000).bias)
-    assert np.all(np.abs(bias) <= MAX_BIAS) and MAX_BIAS == pytest.approx(10 * DEG)
+    assert np.all(np.abs(bias) <= MAX_BIAS) and MAX_BIAS == pytest.approx(10 * DEG)  # noqa: SIM300 (the value under test)
     assert bias.min() < -9.9 * DEG and bias.max() > 9.9 * DEG
     assert abs(bias.mean()) < 0.2 * DEG
     held = np.asarray(env.heldout_tasks(8).bias)

@@ -11,7 +11,6 @@ from norml.cli import main
 from norml.evaluation import mean_and_half_width
 from norml.presets import resolve_config
 from norml.training import checkpoint, train
-
 from norml.training.loggers import is_timing_key
 
 
@@ -31,8 +30,8 @@ def small(**overrides):
 
 def rows(run_dir):
     return [
-        {k: v for k, v in json.loads(l).items() if not is_timing_key(k)}
-        for l in (run_dir / "metrics.jsonl").read_text().splitlines()
+        {k: v for k, v in json.loads(line).items() if not is_timing_key(k)}
+        for line in (run_dir / "metrics.jsonl").read_text().splitlines()
     ]
 
 
@@ -61,7 +60,9 @@ def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path):
     assert len(rows(out)) == 25  # rows 21-25 were written after the last checkpoint
     resumed = train(small(), out, resume=True)
     assert rows(out) == rows(full_dir)
-    for a, b in zip(jax.tree_util.tree_leaves(resumed.state.params), jax.tree_util.tree_leaves(full.state.params)):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(resumed.state.params), jax.tree_util.tree_leaves(full.state.params), strict=True
+    ):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(jax.random.key_data(resumed.state.key), jax.random.key_data(full.state.key))
 
@@ -101,7 +102,10 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
 def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
     full_dir, _ = uninterrupted
     result = train(small(eval_every=0), tmp_path / "run")
-    strip = lambda rs: [{k: v for k, v in r.items() if not k.startswith("eval_")} for r in rs]
+
+    def strip(rs):
+        return [{k: v for k, v in r.items() if not k.startswith("eval_")} for r in rs]
+
     assert strip(rows(tmp_path / "run")) == strip(rows(full_dir))
     assert "eval_post_return" not in result.metrics[-1]
 

@@ -198,7 +198,10 @@ def test_existing_run_is_not_overwritten_without_force(tmp_path, capsys):
         "--quiet",
     ]
     assert run_cli(args, capsys)[0] == 0
-    snapshot = lambda: {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    def snapshot():
+        return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
     before = snapshot()
     code, _, err = run_cli(args + ["--seed", "5"], capsys)
     assert code == 2 and "already holds a run" in err

@@ -1,6 +1,7 @@
 """Deployment: norml.load, Agent.adapt from recorded transitions, AdaptedPolicy, `norml adapt/rollout`."""
 
 import json
+import operator
 import subprocess
 import sys
 
@@ -51,7 +52,7 @@ def training_batch(agent):
 def assert_trees_equal(a, b):
     la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
     assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
-    for x, y in zip(la, lb):
+    for x, y in zip(la, lb, strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
@@ -64,10 +65,10 @@ def test_adapting_from_recorded_transitions_reproduces_training_exactly(run_dir)
         policy = agent.adapt(t.observations[m], t.actions[m], t.next_observations[m], valid=t.valid[m])
         assert policy.adapted
         # bitwise: the same program as training (vmapped over its M task slots)
-        assert_trees_equal(policy.params, jax.tree_util.tree_map(lambda a: a[m], adapted))
+        assert_trees_equal(policy.params, jax.tree_util.tree_map(operator.itemgetter(m), adapted))
     # a flat [N, ...] batch of the same transitions: the same step, up to float32 rounding
     flat = agent.adapt(*(a[0].reshape(-1, a.shape[-1]) for a in (t.observations, t.actions, t.next_observations)))
-    for x, y in zip(jax.tree_util.tree_leaves(flat.params), jax.tree_util.tree_leaves(adapted)):
+    for x, y in zip(jax.tree_util.tree_leaves(flat.params), jax.tree_util.tree_leaves(adapted), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y[0]), rtol=1e-5, atol=1e-6)
 
 

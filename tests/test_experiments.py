@@ -2,8 +2,6 @@
 
 import json
 
-import pytest
-
 from norml.cli import main
 from norml.experiments import EXPERIMENTS, run_experiment
 

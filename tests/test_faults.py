@@ -1,8 +1,16 @@
 """Faults: a NaN stops training cleanly, keeps the last good checkpoint, and resume goes on."""
 
 import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from norml.cli import main
@@ -41,7 +49,7 @@ def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_it
         NonFiniteError, match=r"non-finite value in the outer loss at iteration 13: .*last good checkpoint is step 10"
     ):
         train(config(), out)
-    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 13))  # the good iterations only
     assert checkpoint.available(out) == [5, 10]
     state, _ = checkpoint.load(checkpoint.latest_dir(out))
@@ -77,21 +85,12 @@ def test_cli_reports_divergence_and_resumes_with_a_lower_learning_rate(
     assert len(err) == 1 and "non-finite value in the outer loss at iteration 13" in err[0] and "--resume" in err[0]
     monkeypatch.undo()  # the fault is gone
     assert main(["train", "--resume", str(out), "--outer-lr", "1e-4", "--quiet"]) == 0
-    rows = [json.loads(l) for l in (out / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 21))
     assert json.loads((out / "config.json").read_text())["config"]["outer_lr"] == 1e-4
 
 
 # ----------------------------------------------------------------------------- kill -9 at any moment
-import os
-import random
-import signal
-import subprocess
-import sys
-import time
-
-import jax
-import numpy as np
 
 KILL_ARGS = [
     "train",
@@ -182,7 +181,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
             killed = _run_until(out, args, "slow-save", lambda: any((out / "checkpoints").glob(".tmp-*")))
         elif kills < 6:
             target = rng.randint(done + 1, 195)
-            killed = _run_until(out, args, "plain", lambda: _lines(metrics) >= target)
+            killed = _run_until(out, args, "plain", lambda target=target: _lines(metrics) >= target)
         else:
             killed = _run_until(out, args, "plain", lambda: False)
         first = False
@@ -193,10 +192,14 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
     assert kills == 6
     from norml.training.loggers import is_timing_key
 
-    rows = [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in metrics.read_text().splitlines()]
+    rows = [
+        {k: v for k, v in json.loads(line).items() if not is_timing_key(k)} for line in metrics.read_text().splitlines()
+    ]
     assert rows == [{k: v for k, v in m.items() if not is_timing_key(k)} for m in reference.metrics]
     state, _ = checkpoint.load(checkpoint.latest_dir(out))
-    for a, b in zip(jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(reference.state.params)):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(reference.state.params), strict=True
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -231,6 +234,7 @@ def test_long_run_has_flat_memory_and_compiles_only_at_the_start():
     early = np.mean([rss for it, rss in samples if 100 <= it <= 200])
     late = np.mean([rss for it, rss in samples if it >= 900])
     print(
-        f"RSS {early:.1f} MB at iterations 100-200, {late:.1f} MB at 900-1000; {after_first[0]} compilations, all in the first chunk"
+        f"RSS {early:.1f} MB at iterations 100-200, {late:.1f} MB at 900-1000; "
+        f"{after_first[0]} compilations, all in the first chunk"
     )
     assert late - early < 20.0

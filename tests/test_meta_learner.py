@@ -24,10 +24,13 @@ def sampled_problem(learner, seed=0):
     """Meta-params (with non-trivial offset and inner lrs) and fixed D_train, D_test, advantages."""
     key = jax.random.key(seed)
     params = learner.init_params(key)
-    perturb = lambda p, k: p + 0.1 * jax.random.normal(k, p.shape, p.dtype)
+
+    def perturb(p, k):
+        return p + 0.1 * jax.random.normal(k, p.shape, p.dtype)
+
     leaves, treedef = jax.tree_util.tree_flatten(params)
     params = jax.tree_util.tree_unflatten(
-        treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)))]
+        treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)), strict=True)]
     )
     tasks = learner.env.sample_tasks(jax.random.key(seed + 1), learner.config.num_tasks)
     sample = jax.jit(learner.sample, static_argnames="per_task_params")
@@ -72,15 +75,20 @@ def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, s
                 direction = jax.tree_util.tree_unflatten(
                     treedef,
                     [
-                        jax.random.normal(k, l.shape, l.dtype)
-                        for k, l in zip(jax.random.split(key, len(leaves)), leaves)
+                        jax.random.normal(k, leaf.shape, leaf.dtype)
+                        for k, leaf in zip(jax.random.split(key, len(leaves)), leaves, strict=True)
                     ],
                 )
-                shifted = lambda s: {**params, group: tree_map(lambda p, d: p + s * d, params[group], direction)}
+
+                def shifted(s, group=group, direction=direction):
+                    return {**params, group: tree_map(lambda p, u: p + s * u, params[group], direction)}
+
                 numeric = (loss(shifted(eps)) - loss(shifted(-eps))) / (2 * eps)
                 analytic = sum(
                     jnp.vdot(g, d)
-                    for g, d in zip(jax.tree_util.tree_leaves(grads[group]), jax.tree_util.tree_leaves(direction))
+                    for g, d in zip(
+                        jax.tree_util.tree_leaves(grads[group]), jax.tree_util.tree_leaves(direction), strict=True
+                    )
                 )
                 assert abs(float(analytic)) > 1e-8, f"{group}: no gradient"
                 np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-9, err_msg=group)
@@ -99,12 +107,16 @@ def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
         adv = jax.random.normal(jax.random.key(3), (20,))
         valid = jnp.arange(20) < 17
         flat0, unravel = jax.flatten_util.ravel_pytree(theta0)
-        grad_of = lambda form: jax.grad(lambda f: inner_surrogate(policy.log_prob(unravel(f), x, a), adv, valid, form))
+
+        def grad_of(form):
+            return jax.grad(lambda f: inner_surrogate(policy.log_prob(unravel(f), x, a), adv, valid, form))
+
         np.testing.assert_allclose(grad_of("ratio")(flat0), grad_of("logprob")(flat0), rtol=1e-10)
         anchor = policy.log_prob(theta0, x, a)
-        weighted = lambda f: (
-            -jnp.sum(jnp.where(valid, adv * jnp.exp(policy.log_prob(unravel(f), x, a) - anchor), 0.0)) / 17
-        )
+
+        def weighted(f):
+            return -jnp.sum(jnp.where(valid, adv * jnp.exp(policy.log_prob(unravel(f), x, a) - anchor), 0.0)) / 17
+
         v = jax.random.normal(jax.random.key(4), flat0.shape)
         hvp = jax.jvp(grad_of("ratio"), (flat0,), (v,))[1]
         eps = 1e-5
@@ -133,7 +145,9 @@ def test_reused_sampling_pass_gives_the_general_updates_gradient():
         slow_state, slow_metrics = jax.jit(learner.iteration)(state)
     finally:
         type(learner).single_outer_step = general
-    for a, b in zip(jax.tree_util.tree_leaves(fast_state.params), jax.tree_util.tree_leaves(slow_state.params)):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(fast_state.params), jax.tree_util.tree_leaves(slow_state.params), strict=True
+    ):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(fast_metrics["grad_norm"], slow_metrics["grad_norm"], rtol=1e-4)
 
@@ -144,7 +158,7 @@ def test_norml_adaptation_cannot_see_rewards():
     other_rewards = train._replace(rewards=jax.random.normal(jax.random.key(5), train.rewards.shape) * 100)
     adapt = jax.jit(learner.adapt_tasks)
     a, b = adapt(params, train), adapt(params, other_rewards)
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
     # the same change does move MAML's adapted parameters (the check above can fail)
     maml = tiny_learner("maml-offset")
@@ -154,7 +168,7 @@ def test_norml_adaptation_cannot_see_rewards():
     same = adapt(params, train)
     assert any(
         float(jnp.max(jnp.abs(x - y))) > 1e-6
-        for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same))
+        for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same), strict=True)
     )
 
 
@@ -166,7 +180,7 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
     sample = jax.jit(learner.sample, static_argnames="per_task_params")
     train = sample(params["policy"], tasks, jax.random.key(2), per_task_params=False)
     adapted = jax.jit(learner.adapt_tasks)(params, train)
-    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"])):
+    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"]), strict=True):
         np.testing.assert_allclose(a, jnp.broadcast_to(p + 0.25, a.shape), rtol=1e-6)
     test = sample(adapted, tasks, jax.random.key(3), per_task_params=True)
     x_train = learner.env.normalize_observation(train.transitions.observations)
@@ -193,7 +207,7 @@ def test_domain_randomization_does_not_adapt():
     params, train, _, _ = sampled_problem(learner)
     assert set(params) == {"policy"}
     adapted = learner.adapt_tasks(params, train)
-    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"])):
+    for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"]), strict=True):
         np.testing.assert_array_equal(a, jnp.broadcast_to(p, a.shape))
 
 

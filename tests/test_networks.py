@@ -40,8 +40,8 @@ def test_log_std_is_per_dimension_by_default_and_shared_as_an_option():
 def test_mlp_shapes_activation_and_init():
     policy = GaussianPolicy(2, 2, hidden=(50, 50))
     params = policy.init(jax.random.key(0))
-    assert [l["w"].shape for l in params["mean"]] == [(2, 50), (50, 50), (50, 2)]
-    assert all(float(jnp.max(jnp.abs(l["b"]))) == 0.0 for l in params["mean"])
+    assert [layer["w"].shape for layer in params["mean"]] == [(2, 50), (50, 50), (50, 2)]
+    assert all(float(jnp.max(jnp.abs(layer["b"]))) == 0.0 for layer in params["mean"])
     assert float(jnp.max(jnp.abs(params["mean"][1]["w"]))) <= 0.2 + 1e-6  # truncated at 2 std
     layers = [{"w": jnp.eye(2) * -1.0, "b": jnp.zeros(2)}, {"w": jnp.eye(2), "b": jnp.ones(2)}]
     np.testing.assert_allclose(apply_mlp(layers, jnp.array([[1.0, -2.0]]), "relu"), [[1.0, 3.0]])

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from norml.cli import main, parse_seeds, CliError
+from norml.cli import CliError, main, parse_seeds
 from norml.presets import resolve_config
 from norml.training import checkpoint
 from norml.training.loggers import is_timing_key
@@ -20,7 +20,7 @@ def small(**overrides):
 
 def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path):
     multi = train_seeds(small(), [0, 5], tmp_path / "multi")
-    for seed, result in zip([0, 5], multi):
+    for seed, result in zip([0, 5], multi, strict=True):
         single = train(small(seed=seed))
         for key in ("pre_return", "post_return", "outer_loss", "eval_post_return"):
             a = [m[key] for m in result.metrics if key in m]
@@ -62,7 +62,10 @@ def test_cli_seeds_and_resume_together(tmp_path, capsys):
     ]
     assert main(args) == 0
     full = {s: (out / f"seed_{s}" / "metrics.jsonl").read_text() for s in (1, 2)}
-    strip = lambda text: [{k: v for k, v in json.loads(l).items() if not is_timing_key(k)} for l in text.splitlines()]
+
+    def strip(text):
+        return [{k: v for k, v in json.loads(line).items() if not is_timing_key(k)} for line in text.splitlines()]
+
     for s in (1, 2):  # both seeds died after their checkpoint at 4
         d = out / f"seed_{s}" / "checkpoints"
         (d / "latest").write_text("step_000004")

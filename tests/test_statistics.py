@@ -104,7 +104,7 @@ def test_bootstraps_are_deterministic_given_the_seed():
     assert probability_of_improvement_ci(x, y, resamples=200, seed=1) == probability_of_improvement_ci(
         x, y, resamples=200, seed=1
     )
-    for a, b in zip(bootstrap_band(x, resamples=200, seed=1), bootstrap_band(x, resamples=200, seed=1)):
+    for a, b in zip(bootstrap_band(x, resamples=200, seed=1), bootstrap_band(x, resamples=200, seed=1), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -122,7 +122,8 @@ def brute_force_improvement(x, y):
 def test_probability_of_improvement_counts_pairs_and_half_of_the_ties():
     x = np.array([[1.0, 5.0], [2.0, 5.0], [3.0, 0.0]])
     y = np.array([[2.0, 5.0], [2.0, 1.0]])
-    # task 0: pairs (1,2) (1,2) lose, (2,2) (2,2) tie, (3,2) (3,2) win -> 3/6; task 1: 5 vs 5 tie x2, 5 vs 1 win x2, 0 loses -> 3/6
+    # task 0: pairs (1,2) (1,2) lose, (2,2) (2,2) tie, (3,2) (3,2) win -> 3/6;
+    # task 1: 5 vs 5 tie x2, 5 vs 1 win x2, 0 loses -> 3/6
     assert probability_of_improvement(x, y) == pytest.approx(0.5)
     assert probability_of_improvement(x, y) == pytest.approx(brute_force_improvement(x, y))
     rng = np.random.default_rng(7)
@@ -156,7 +157,7 @@ def test_band_stays_inside_the_attainable_range_where_student_t_leaves_it():
     assert np.all(low >= curves.min(axis=0)) and np.all(high <= curves.max(axis=0))
     assert np.all(low <= mean) and np.all(mean <= high)
     assert low[1] == high[1] == 500.0  # every seed at 500: no spread
-    t_low, t_high = zip(*[(m - h, m + h) for m, h in map(mean_and_half_width, curves.T)])
+    t_low, t_high = zip(*[(m - h, m + h) for m, h in map(mean_and_half_width, curves.T)], strict=True)
     assert t_low[0] < 0.0 and t_high[2] > 500.0  # the Student-t band leaves [0, 500] on the same data
 
 

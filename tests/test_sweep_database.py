@@ -136,7 +136,7 @@ def test_two_sweep_commands_share_one_postgres_study(fresh_database, tmp_path):
 
     machines = [sweep(tmp_path / "a", 2), sweep(tmp_path / "b", 1)]  # started together
     outputs = [m.communicate(timeout=600) for m in machines]
-    for m, (out, err) in zip(machines, outputs):
+    for m, (_, err) in zip(machines, outputs, strict=True):
         assert m.returncode == 0, err
 
     study = optuna.load_study(study_name="shared", storage=fresh_database)
@@ -170,7 +170,8 @@ def test_schema_race_is_retried_other_errors_are_not(monkeypatch):
             calls.append(url)
             if len(calls) < 3:
                 raise RuntimeError(
-                    '(psycopg.errors.UniqueViolation) duplicate key value violates unique constraint "pg_type_typname_nsp_index"'
+                    "(psycopg.errors.UniqueViolation) duplicate key value violates unique constraint "
+                    '"pg_type_typname_nsp_index"'
                 )
 
     monkeypatch.setattr(optuna.storages, "RDBStorage", Storage)

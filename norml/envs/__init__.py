@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from norml.envs.base import Env, EnvState, StepResult, Task
 from norml.envs.cartpole import CartpoleSensorEnv, CartpoleTask
@@ -13,7 +14,7 @@ if TYPE_CHECKING:
 
 # name -> factory(config or None); a factory reads the env-specific fields of the config
 # (simulator backend, observation options) and imports heavy simulators lazily.
-_REGISTRY: dict[str, Callable[["TrainConfig | None"], Env]] = {
+_REGISTRY: dict[str, Callable[[TrainConfig | None], Env]] = {
     "point-shaped": lambda config: PointEnv(sparse=False),
     "point-sparse": lambda config: PointEnv(sparse=True),
     "cartpole-sensor": lambda config: CartpoleSensorEnv(
@@ -36,7 +37,7 @@ class UnknownEnvError(ValueError):
     pass
 
 
-def make(name: str, config: "TrainConfig | None" = None) -> Env:
+def make(name: str, config: TrainConfig | None = None) -> Env:
     """Build the environment registered under `name` (options from `config` where given)."""
     try:
         factory = _REGISTRY[name]

@@ -90,7 +90,7 @@ class CartpoleSensorEnv(Env):
         physics = jax.random.uniform(key, (4,), minval=-RESET_RANGE, maxval=RESET_RANGE)
         return CartpoleState(physics), self.observe(physics, task)
 
-    def reset_to(self, physics: jax.Array, task: CartpoleTask) -> tuple[CartpoleState, jax.Array]:
+    def reset_to(self, physics: jax.typing.ArrayLike, task: CartpoleTask) -> tuple[CartpoleState, jax.Array]:
         """An episode from an exact initial state (x, x_dot, theta, theta_dot)."""
         physics = jnp.asarray(physics, jnp.result_type(float))
         return CartpoleState(physics), self.observe(physics, task)

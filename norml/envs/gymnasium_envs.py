@@ -23,7 +23,7 @@ from norml.envs.cartpole import THETA_LIMIT, X_LIMIT, CartpoleSensorEnv, Cartpol
 from norml.envs.point import BOUND, GOAL, PointEnv, PointState, PointTask
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled(env: Env):
     """(reset, step) of `env`, jitted once and shared by every instance (tasks are traced)."""
     return jax.jit(env.reset), jax.jit(env.step)
@@ -112,6 +112,8 @@ class MovePointEnv(_JaxTaskEnv):
 
 class CartpoleSensorBiasEnv(_JaxTaskEnv):
     """The cartpole whose pole-angle reading is off by `bias` radians; force 10 * clip(a) N."""
+
+    _env: CartpoleSensorEnv
 
     def __init__(self, bias: float = 0.0, render_mode: str | None = None):
         self.bias = float(bias)

@@ -170,7 +170,8 @@ class MujocoBatchBackend:
         model = load_model()
         full = int(mujoco.mjtState.mjSTATE_INTEGRATION)
         carried = full & ~int(mujoco.mjtState.mjSTATE_USER)
-        columns, offsets = [], {}
+        columns: list[int] = []
+        offsets: dict[int, int] = {}
         for bit in (1 << k for k in range(full.bit_length())):
             if carried & bit:
                 start = mujoco.mj_stateSize(model, full & (bit - 1))
@@ -222,7 +223,9 @@ class MujocoBatchBackend:
                 elif len(live):
                     batch.step(live, nstep=FRAME_SKIP)
             except mujoco.batch.SimulationError as exc:  # raising in a pure_callback is undefined in JAX
-                warnings.warn(f"halfcheetah: MuJoCo failed in some simulations, which keep their state: {exc}")
+                warnings.warn(
+                    f"halfcheetah: MuJoCo failed in some simulations, which keep their state: {exc}", stacklevel=1
+                )
             new = np.array(batch.state[:, lay.columns])
         qpos = new[:, lay.qpos : lay.qpos + NQ]
         qvel = new[:, lay.qvel : lay.qvel + NV]
@@ -235,7 +238,9 @@ class MujocoBatchBackend:
         )
 
     def step(self, state: jax.Array, ctrl: jax.Array, done: jax.Array) -> SimOutput:
-        f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)
+        def f32(*s):
+            return jax.ShapeDtypeStruct(s, jnp.float32)
+
         out_shapes = (jax.ShapeDtypeStruct(state.shape, jnp.uint32), f32(NQ), f32(NV), f32())
         # broadcast_all: nested vmaps become one call on the full [M, K, ...] batch
         bits, qpos, qvel, vx = jax.pure_callback(

@@ -55,8 +55,11 @@ def _policy_gradient_fwd(loss, theta, advantage_params, data):
 
 def _policy_gradient_bwd(loss, residuals, v):
     theta, advantage_params, data = residuals
+
     # tangent in theta only: psi's block of the HVP comes out of the same pass
-    full_gradient = lambda t: jax.grad(loss, argnums=(0, 1))(t, advantage_params, data)
+    def full_gradient(t):
+        return jax.grad(loss, argnums=(0, 1))(t, advantage_params, data)
+
     _, (h_theta, h_advantage) = jax.jvp(full_gradient, (theta,), (v,))
     return h_theta, h_advantage, tree_map(jnp.zeros_like, data)
 
@@ -80,7 +83,7 @@ class MetaLearner:
     advantage_net: AdvantageNetwork | None
 
     @classmethod
-    def from_config(cls, config: TrainConfig) -> "MetaLearner":
+    def from_config(cls, config: TrainConfig) -> MetaLearner:
         env = envs.make(config.env, config)
         algorithm = get_algorithm(config.algo)
         policy = GaussianPolicy(
@@ -175,6 +178,7 @@ class MetaLearner:
         return self._masked_advantage(params["advantage"], x, transitions.actions, x_next, transitions.valid)
 
     def _masked_advantage(self, psi: Params, x, actions, x_next, valid) -> jax.Array:
+        assert self.advantage_net is not None, "only algorithms with a learned advantage have A_psi"
         return jnp.where(valid, self.advantage_net(psi, x, actions, x_next), 0.0)
 
     def adapt_without_rewards(self, params: Params, transitions: Transitions, with_offset: bool = True) -> Params:
@@ -327,7 +331,9 @@ class MetaLearner:
         test_advantages = jax.vmap(self.outer_advantages)(test)
         if self.single_outer_step:
             # same gradient as jax.grad(self.outer_loss), without recomputing the inner step
-            surrogate = lambda a: jnp.mean(jax.vmap(self.adapted_surrogate)(a, test, test_advantages))
+            def surrogate(a):
+                return jnp.mean(jax.vmap(self.adapted_surrogate)(a, test, test_advantages))
+
             loss, adapted_grads = jax.value_and_grad(surrogate)(adapted)
             (grads,) = adapt_vjp(adapted_grads)
             new_params, opt_state = self.apply_gradients(params, state.opt_state, grads)

@@ -13,6 +13,7 @@ algorithm and every leaf's path, shape and dtype against the state the config bu
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -44,7 +45,7 @@ def _leaf_name(path) -> str:
 def encode_tree(tree) -> tuple[bytes, dict[str, Any]]:
     """An .npz payload of every leaf (named by its pytree path) and its hash/shape record."""
     leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(tree))[0]
-    arrays = {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
+    arrays: dict[str, Any] = {_leaf_name(path): np.asarray(leaf) for path, leaf in leaves}
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     payload = buffer.getvalue()
@@ -55,7 +56,7 @@ def encode_tree(tree) -> tuple[bytes, dict[str, Any]]:
     return payload, record
 
 
-def decode_tree(payload: bytes, sha256: str | None, template, where: str, error: type[Exception] = None):
+def decode_tree(payload: bytes, sha256: str | None, template, where: str, error: type[Exception] | None = None):
     """The pytree shaped like `template` from an `encode_tree` payload, after checking everything.
 
     Refuses (raising `error`, CheckpointError by default) a payload whose hash differs, that is
@@ -146,10 +147,8 @@ def available(run_dir: str | Path) -> list[int]:
     steps = []
     for p in root.glob("step_*"):
         if (p / "meta.json").is_file() and (p / "arrays.npz").is_file():
-            try:
+            with contextlib.suppress(ValueError):  # a stray step_<not a number>
                 steps.append(int(p.name[len("step_") :]))
-            except ValueError:
-                pass
     return sorted(steps)
 
 
@@ -171,7 +170,8 @@ def read_meta(checkpoint: Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: unreadable meta.json ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
-            f"checkpoint {str(checkpoint)!r} has format {meta.get('format_version') if isinstance(meta, dict) else None!r}; "
+            f"checkpoint {str(checkpoint)!r} has format "
+            f"{meta.get('format_version') if isinstance(meta, dict) else None!r}; "
             f"this norml reads format {FORMAT_VERSION}"
         )
     return meta
@@ -193,7 +193,8 @@ def load(checkpoint: str | Path, config: TrainConfig | None = None) -> tuple[Tra
         for key in ("env", "algo"):
             if getattr(stored, key) != getattr(config, key):
                 raise CheckpointError(
-                    f"checkpoint {str(checkpoint)!r} is for {key} {getattr(stored, key)!r}, not {getattr(config, key)!r}"
+                    f"checkpoint {str(checkpoint)!r} is for {key} {getattr(stored, key)!r}, "
+                    f"not {getattr(config, key)!r}"
                 )
     config = config or stored
     try:

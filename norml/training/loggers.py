@@ -66,10 +66,10 @@ class WandbLogger:
         self.run.finish()
 
 
-def make_loggers(run_dir: Path | None, config: TrainConfig) -> list:
+def make_loggers(run_dir: Path | None, config: TrainConfig) -> list[TensorBoardLogger | WandbLogger]:
     if run_dir is None:
         return []
-    loggers = []
+    loggers: list[TensorBoardLogger | WandbLogger] = []
     if config.tensorboard:
         loggers.append(TensorBoardLogger(run_dir))
     if config.wandb_project:

@@ -9,7 +9,7 @@ are an estimate of the split (their sum is usually a little above the fused iter
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 

@@ -13,9 +13,9 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,6 @@ from norml.statistics import per_task_mean_and_ci
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
 from norml.training.profile import make_profiler
-
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
@@ -150,8 +149,14 @@ def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[
     Returns one dict per seed (one in all without `seeds_axis`); every seed sees the same tasks.
     """
     tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
-    run = lambda params, key: learner.evaluate(params, tasks, key)
-    run = jax.jit(jax.vmap(run, in_axes=(0, None)) if seeds_axis else run, compiler_options=_compiler_options())
+
+    def evaluate_params(params, key):
+        return learner.evaluate(params, tasks, key)
+
+    run = jax.jit(
+        jax.vmap(evaluate_params, in_axes=(0, None)) if seeds_axis else evaluate_params,
+        compiler_options=_compiler_options(),
+    )
 
     def evaluate(state: TrainState) -> list[dict]:
         iteration = int(state.iteration[0] if seeds_axis else state.iteration)
@@ -200,21 +205,28 @@ def iterate_training(
         per_iteration = (time.perf_counter() - start) / (end - done)
         runs = []
         for seed_index in range(num_seeds or 1):
-            pick = (lambda v, i: v[i, seed_index]) if seeds_axis else (lambda v, i: v[i])
-            rows = [{k: pick(v, i).item() for k, v in host.items()} for i in range(end - done)]
+            rows = [
+                {k: (v[i, seed_index] if seeds_axis else v[i]).item() for k, v in host.items()}
+                for i in range(end - done)
+            ]
             for i, row in enumerate(rows):
                 row["iteration"] = done + i + 1
                 row["time_per_iteration"] = per_iteration
             runs.append(rows)
         done = end
         if profile is not None and done % config.profile_every == 0:
-            timing = profile(jax.tree_util.tree_map(lambda a: a[0], state) if seeds_axis else state)
+            timing = profile(_seed_state(state, 0) if seeds_axis else state)
             for rows in runs:
                 rows[-1].update(timing)
         if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
-            for rows, result in zip(runs, evaluate(state)):
+            for rows, result in zip(runs, evaluate(state), strict=True):
                 rows[-1].update(result)  # the held-out returns of the parameters after `done` iterations
         yield state, runs, time.perf_counter() - start
+
+
+def _seed_state(state: TrainState, index: int) -> TrainState:
+    """Seed `index` of a state whose leaves have a leading seeds axis."""
+    return jax.tree_util.tree_map(lambda a: a[index], state)
 
 
 def _read_metrics(path: Path, upto: int) -> list[dict]:
@@ -239,10 +251,13 @@ class _RunLog:
         self.metrics = list(kept)
         self.env_steps = kept[-1]["env_steps"] if kept else 0
         self.wall_offset = kept[-1]["wall_time"] if kept else 0.0
-        self.file = open(out / "metrics.jsonl", "a" if append else "w") if out is not None else None
+        self.metrics_path = out / "metrics.jsonl" if out is not None else None
+        if self.metrics_path is not None and not append:
+            self.metrics_path.write_text("")
         self.loggers = make_loggers(out, config)
 
     def write(self, rows: list[dict], elapsed: float) -> None:
+        lines = []
         for row in rows:
             del row["parameters_finite"]
             row["env_steps_per_second"] = round(int(row["env_steps"]) / max(row["time_per_iteration"], 1e-12))
@@ -252,12 +267,12 @@ class _RunLog:
             ordered = {k: row[k] for k in ("iteration", "pre_return", "post_return", "env_steps", "wall_time")}
             ordered.update({k: v for k, v in row.items() if k not in ordered})
             self.metrics.append(ordered)
-            if self.file is not None:
-                self.file.write(json.dumps(ordered) + "\n")
+            lines.append(json.dumps(ordered) + "\n")
             for logger in self.loggers:
                 logger.log(ordered)
-        if self.file is not None:
-            self.file.flush()
+        if self.metrics_path is not None:
+            with open(self.metrics_path, "a") as file:  # appended and closed (so flushed) once per chunk
+                file.write("".join(lines))
 
     def checkpoint(self, state: TrainState) -> None:
         done, c = int(state.iteration), self.config
@@ -267,8 +282,6 @@ class _RunLog:
             checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)
 
     def close(self) -> None:
-        if self.file is not None:
-            self.file.close()
         for logger in self.loggers:
             logger.close()
 
@@ -320,15 +333,13 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
             elapsed = time.perf_counter() - start
             bads = [_first_nonfinite(rows) for rows in runs]
             cut = min((b[0] for b in bads if b is not None), default=None)
-            for rows, log in zip(runs, logs):
+            for rows, log in zip(runs, logs, strict=True):
                 log.write(rows if cut is None else rows[:cut], elapsed)  # seeds stay aligned
             if cut is not None:
-                i = next(i for i, b in enumerate(bads) if b is not None and b[0] == cut)
-                raise _nonfinite_error(
-                    bads[i], runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None
-                )
+                i, bad = next((i, b) for i, b in enumerate(bads) if b is not None and b[0] == cut)
+                raise _nonfinite_error(bad, runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None)
             for i, log in enumerate(logs):
-                log.checkpoint(jax.tree_util.tree_map(lambda a: a[i], state) if seeds_axis else state)
+                log.checkpoint(_seed_state(state, i) if seeds_axis else state)
             if on_chunk is not None:
                 on_chunk(runs if seeds_axis else runs[0])
     finally:
@@ -379,22 +390,23 @@ def train_seeds(
     configs = [config.replace(seed=s) for s in seeds]
     outs = [seed_dir(out_dir, s) if out_dir is not None else None for s in seeds]
     if resume:
-        common = set.intersection(*(set(checkpoint.available(o)) for o in outs)) if out_dir is not None else set()
+        dirs = [o for o in outs if o is not None]  # all of them, or none without out_dir
+        common = set.intersection(*(set(checkpoint.available(o)) for o in dirs)) if dirs else set()
         if not common:
             raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
         step = checkpoint.step_name(max(common))
-        for o in outs:  # point every seed at the common step, so each resumes from the same iteration
+        for o in dirs:  # point every seed at the common step, so each resumes from the same iteration
             (o / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).write_text(step)
-    opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs)]
+    opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs, strict=True)]
     learner = MetaLearner.from_config(config)
     init = jax.jit(jax.vmap(learner.init))
     if resume:
         states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
     else:
         states = init(jnp.stack([jax.random.key(s) for s in seeds]))
-    logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened)]
+    logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened, strict=True)]
     state, compile_seconds, wall = _run(configs, outs, states, logs, True, on_chunk)
     return [
-        TrainResult(o, jax.tree_util.tree_map(lambda a: a[i], state), log.metrics, compile_seconds, wall)
-        for i, (o, log) in enumerate(zip(outs, logs))
+        TrainResult(o, _seed_state(state, i), log.metrics, compile_seconds, wall)
+        for i, (o, log) in enumerate(zip(outs, logs, strict=True))
     ]
