@@ -1,11 +1,15 @@
 """The compiled training loop: learning, determinism, chunking."""
 
+import importlib.metadata
+import json
+
 import numpy as np
 import pytest
 
 from norml.presets import resolve_config
 from norml.training import train
 from norml.training.loggers import is_timing_key
+from norml.training.train import package_versions
 
 
 def strip_timing(metrics):
@@ -25,6 +29,17 @@ def small(algo="norml", **overrides):
     base = dict(iterations=7, num_tasks=4, rollouts_per_task=5)
     base.update(overrides)
     return resolve_config("point-shaped", algo, overrides=base)
+
+
+def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path):
+    train(small(iterations=1, eval_every=0), tmp_path / "run")
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    versions = meta["versions"]
+    assert set(versions) == {"jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium"}
+    for name, version in versions.items():  # all of them are installed where the tests run
+        assert version == importlib.metadata.version(name), name
+    assert meta["jax_version"] == versions["jax"]
+    assert package_versions(("norml-no-such-package",)) == {"norml-no-such-package": "not installed"}
 
 
 def test_same_seed_gives_identical_metrics_and_chunking_does_not_matter():

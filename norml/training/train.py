@@ -7,6 +7,7 @@ reuses the same compiled program.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import math
 import os
@@ -120,10 +121,26 @@ def write_json_atomic(path: Path, data) -> None:
     os.replace(tmp, path)
 
 
+# the installed versions recorded in config.json: what a run's numbers depend on
+RECORDED_PACKAGES = ("jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium")
+
+
+def package_versions(names: tuple[str, ...] = RECORDED_PACKAGES) -> dict[str, str]:
+    """name -> installed version (from the distribution's metadata), or 'not installed'."""
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
 def run_metadata(config: TrainConfig) -> dict:
     return {
         "norml_version": norml.__version__,
         "jax_version": jax.__version__,
+        "versions": package_versions(),
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "backend": jax.default_backend(),
