@@ -1,17 +1,43 @@
 """norml: No-Reward Meta Learning (Yang et al., AAMAS 2019) in JAX."""
 
-__version__ = "0.1.0"
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 from norml.gymnasium_registry import register_gymnasium_envs as _register_gymnasium_envs
 
+__version__ = "0.1.0"  # the one source of the version (pyproject.toml reads it)
+
 _register_gymnasium_envs()  # the norml/... Gymnasium ids exist once norml is imported
 
-_DEPLOY_NAMES = ("load", "Agent", "AdaptedPolicy", "DeployError")
+if TYPE_CHECKING:  # what IDEs and type checkers see; at run time each loads on first use (they import JAX)
+    from norml import envs
+    from norml.deploy import AdaptedPolicy, Agent, DeployError, load
+    from norml.training.train import TrainResult, train
+
+__all__ = ["AdaptedPolicy", "Agent", "DeployError", "TrainResult", "__version__", "envs", "load", "train"]
+
+# public name -> the module that defines it; `import norml` itself stays light (no JAX)
+_LAZY = {
+    "load": "norml.deploy",
+    "Agent": "norml.deploy",
+    "AdaptedPolicy": "norml.deploy",
+    "DeployError": "norml.deploy",
+    "train": "norml.training.train",
+    "TrainResult": "norml.training.train",
+}
 
 
-def __getattr__(name):  # `norml.load` and friends import JAX only when first used
-    if name in _DEPLOY_NAMES:
-        from norml import deploy
+def __getattr__(name: str) -> Any:
+    if name == "envs":
+        return importlib.import_module("norml.envs")
+    if name not in _LAZY:
+        raise AttributeError(f"module 'norml' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
 
-        return getattr(deploy, name)
-    raise AttributeError(f"module 'norml' has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
