@@ -287,6 +287,7 @@ def _eval(args) -> int:
     import json
 
     from norml.evaluation import evaluate_run
+    from norml.fsutil import write_text_atomic
     from norml.training.checkpoint import CheckpointError
 
     try:
@@ -328,7 +329,7 @@ def _eval(args) -> int:
             f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}"
         )
     if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        write_text_atomic(Path(args.json), json.dumps(report, indent=2) + "\n")
     return 0
 
 

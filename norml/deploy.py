@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any, cast
 
@@ -34,6 +32,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig, apply_overrides, validate
+from norml.fsutil import write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.networks import GaussianPolicy
 from norml.rollouts import Batch, Transitions
@@ -149,23 +148,8 @@ class AdaptedPolicy:
             **record,
         }
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.parent / f".tmp-{out.name}-{os.getpid()}"
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir()
-        try:
-            ckpt.write_file(tmp / POLICY_ARRAYS, payload)
-            ckpt.write_file(tmp / POLICY_META, (json.dumps(meta, indent=1) + "\n").encode())
-            if out.exists():  # force: swap the old policy out only once the new one is complete
-                old = out.parent / f".old-{out.name}-{os.getpid()}"
-                os.replace(out, old)
-                os.replace(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, out)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+        # with force, the old policy is swapped out only once the new one is complete
+        write_dir_atomic(out, {POLICY_ARRAYS: payload, POLICY_META: (json.dumps(meta, indent=1) + "\n").encode()})
         return out
 
     @classmethod

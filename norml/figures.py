@@ -27,6 +27,7 @@ A run is a directory with config.json ({"config": {...}}) and metrics.jsonl; the
 from __future__ import annotations
 
 import functools
+import io
 import json
 import math
 from collections.abc import Callable, Hashable
@@ -38,7 +39,7 @@ import numpy as np
 
 from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, apply_overrides, validate
-from norml.fsutil import writable_dir_problem
+from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
 from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
 from norml.statistics import bootstrap_band
 
@@ -559,7 +560,9 @@ def _save(fig, out: Path, name: str) -> list[str]:
     files = []
     for ext in ("png", "pdf"):
         path = out / f"{name}.{ext}"
-        fig.savefig(path, dpi=150 if ext == "png" else None, bbox_inches="tight")
+        image = io.BytesIO()
+        fig.savefig(image, format=ext, dpi=150 if ext == "png" else None, bbox_inches="tight")
+        write_bytes_atomic(path, image.getvalue())
         files.append(path.name)
     plt.close(fig)
     return files
@@ -703,7 +706,7 @@ def _band_cells(low: list | None, high: list | None, j: int) -> list[str]:
 
 def _write_json(out: Path, name: str, data: dict) -> str:
     path = out / f"{name}.json"
-    path.write_text(json.dumps(_clean(data), indent=1) + "\n")
+    write_text_atomic(path, json.dumps(_clean(data), indent=1) + "\n")
     return path.name
 
 
@@ -977,5 +980,5 @@ def make_figures(
 
     if skipped:
         report += ["## Skipped", ""] + [f"- {line}" for line in skipped] + [""]
-    (out / "report.md").write_text("\n".join(report))
+    write_text_atomic(out / "report.md", "\n".join(report))
     return {"out": str(out), "runs": len(runs), "figures": figures, "summary": "summary.json", "skipped": skipped}

@@ -29,6 +29,7 @@ import argparse
 import contextlib
 import csv
 import datetime
+import io
 import json
 import math
 import multiprocessing
@@ -41,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from norml.config import ConfigError, TrainConfig, load_config_file
+from norml.fsutil import write_text_atomic
 
 SWEPT = ("outer_lr", "inner_lr_init", "log_std_init")
 JOURNAL_NAME = "study.journal"
@@ -349,18 +351,15 @@ def write_results(study, out_dir: Path) -> dict[str, Any] | None:
     --config`). Returns the best row, or None without a complete trial."""
     rows = trial_rows(study)
     columns = ["number", "state", "objective", *SWEPT, "seconds", "run_dir", "error"]
-    tmp = out_dir / "trials.csv.tmp"
-    with open(tmp, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(out_dir / "trials.csv")
+    table = io.StringIO(newline="")
+    writer = csv.DictWriter(table, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text_atomic(out_dir / "trials.csv", table.getvalue())
     if not rows or rows[0]["objective"] is None:
         return None
     best = study.get_trials(deepcopy=False)[rows[0]["number"]]
-    tmp = out_dir / "best_config.json.tmp"
-    tmp.write_text(json.dumps(best.user_attrs["config"], indent=2) + "\n")
-    tmp.replace(out_dir / "best_config.json")
+    write_text_atomic(out_dir / "best_config.json", json.dumps(best.user_attrs["config"], indent=2) + "\n")
     return rows[0]
 
 
@@ -478,7 +477,8 @@ def run_sweep(args) -> int:
     spec = SweepSpec(
         str(out), args.storage, study_name, args.sampler, args.seed, args.trials, base, tuple(space.values())
     )
-    (out / "sweep.json").write_text(
+    write_text_atomic(
+        out / "sweep.json",
         json.dumps(
             {
                 "study": study_name,
@@ -491,7 +491,7 @@ def run_sweep(args) -> int:
             },
             indent=2,
         )
-        + "\n"
+        + "\n",
     )
     done = sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False))
     workers = min(args.workers, max(args.trials - done, 0))

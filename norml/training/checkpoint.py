@@ -17,7 +17,6 @@ import contextlib
 import hashlib
 import io
 import json
-import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig, apply_overrides, validate
+from norml.fsutil import write_bytes_atomic, write_bytes_synced, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 
 FORMAT_VERSION = 1
@@ -89,24 +89,17 @@ def decode_tree(payload: bytes, sha256: str | None, template, where: str, error:
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_file(path: Path, data: bytes) -> None:
-    """Write and fsync (a rename after it then publishes complete contents)."""
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+# a checkpoint's files are written through this name (the fault tests replace it to crash or slow a save)
+write_file = write_bytes_synced
 
 
 def step_name(iteration: int) -> str:
     return f"step_{iteration:06d}"
+
+
+def set_latest(run_dir: str | Path, step: str) -> None:
+    """Point `checkpoints/latest` at the checkpoint directory `step`, atomically and durably."""
+    write_bytes_atomic(Path(run_dir) / CHECKPOINT_DIR / LATEST, step.encode(), sync_dir=True)
 
 
 def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int = 3) -> Path:
@@ -123,19 +116,9 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
         **record,
     }
     final = root / step_name(iteration)
-    tmp = root / f".tmp-{step_name(iteration)}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    write_file(tmp / "arrays.npz", payload)
-    write_file(tmp / "meta.json", json.dumps(meta, indent=1).encode())
-    _fsync_dir(tmp)
-    if final.exists():  # a re-run of the same step (after a resume): replace it whole
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    write_file(root / (LATEST + ".tmp"), final.name.encode())
-    os.replace(root / (LATEST + ".tmp"), root / LATEST)
-    _fsync_dir(root)
+    # a re-run of the same step (after a resume) replaces it whole
+    write_dir_atomic(final, {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}, write_file)
+    set_latest(run_dir, final.name)
     for old in sorted(p for p in root.glob("step_*") if p.is_dir())[:-keep] if keep > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
     return final

@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import math
-import os
 import platform
 import sys
 import time
@@ -24,7 +23,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
-from norml.fsutil import writable_dir_problem
+from norml.fsutil import writable_dir_problem, write_text_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.statistics import per_task_mean_and_ci
 from norml.training import checkpoint
@@ -115,10 +114,9 @@ def prepare_run_dir(out_dir: str | Path, force: bool) -> Path:
     return out
 
 
-def write_json_atomic(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+def write_run_metadata(out: Path, config: TrainConfig) -> None:
+    """DIR/config.json: the resolved config and the versions it ran with (replaced atomically)."""
+    write_text_atomic(out / "config.json", json.dumps(run_metadata(config), indent=2) + "\n")
 
 
 # the installed versions recorded in config.json: what a run's numbers depend on
@@ -308,7 +306,7 @@ def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) 
     if not resume:
         if out is not None:
             prepare_run_dir(out, force)
-            write_json_atomic(out / "config.json", run_metadata(config))
+            write_run_metadata(out, config)
         return None, []
     if out is None:
         raise RunDirError("resume needs the run directory")
@@ -318,10 +316,8 @@ def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) 
         raise RunDirError(
             f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}"
         )
-    write_json_atomic(out / "config.json", run_metadata(config))  # overrides given on resume are recorded
-    tmp = out / "metrics.jsonl.tmp"
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-    os.replace(tmp, out / "metrics.jsonl")
+    write_run_metadata(out, config)  # overrides given on resume are recorded
+    write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
     return state, kept
 
 
@@ -413,7 +409,7 @@ def train_seeds(
             raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
         step = checkpoint.step_name(max(common))
         for o in dirs:  # point every seed at the common step, so each resumes from the same iteration
-            (o / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).write_text(step)
+            checkpoint.set_latest(o, step)
     opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs, strict=True)]
     learner = MetaLearner.from_config(config)
     init = jax.jit(jax.vmap(learner.init))
