@@ -13,19 +13,15 @@ from norml.presets import resolve_config
 from norml.training import checkpoint, train
 from norml.training.loggers import is_timing_key
 
-
-def small(**overrides):
-    base = dict(
-        iterations=30,
-        num_tasks=4,
-        rollouts_per_task=5,
-        iterations_per_call=5,
-        checkpoint_every=10,
-        eval_every=10,
-        eval_tasks=3,
-    )
-    base.update(overrides)
-    return resolve_config("point-shaped", "norml", overrides=base)
+SMALL = dict(
+    iterations=30,
+    num_tasks=4,
+    rollouts_per_task=5,
+    iterations_per_call=5,
+    checkpoint_every=10,
+    eval_every=10,
+    eval_tasks=3,
+)
 
 
 def rows(run_dir):
@@ -40,13 +36,13 @@ class Crash(Exception):
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
+def uninterrupted(tmp_path_factory, small_config):
     out = tmp_path_factory.mktemp("full") / "run"
-    result = train(small(), out)
+    result = train(small_config(SMALL), out)
     return out, result
 
 
-def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path):
+def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path, small_config):
     full_dir, full = uninterrupted
     out = tmp_path / "run"
 
@@ -55,10 +51,10 @@ def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path):
             raise Crash
 
     with pytest.raises(Crash):
-        train(small(), out, on_chunk=crash_after_25)
+        train(small_config(SMALL), out, on_chunk=crash_after_25)
     assert checkpoint.available(out) == [10, 20]
     assert len(rows(out)) == 25  # rows 21-25 were written after the last checkpoint
-    resumed = train(small(), out, resume=True)
+    resumed = train(small_config(SMALL), out, resume=True)
     assert rows(out) == rows(full_dir)
     for a, b in zip(
         jax.tree_util.tree_leaves(resumed.state.params), jax.tree_util.tree_leaves(full.state.params), strict=True
@@ -76,7 +72,7 @@ def test_evaluation_rows_hold_means_and_confidence_half_widths(uninterrupted):
         assert -25 < r["eval_post_return"] < 0
 
 
-def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrupted):
+def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrupted, small_config):
     """Episodes of one task are correlated: the CI runs over the task means of [tasks, episodes]."""
     from scipy import stats
 
@@ -84,7 +80,7 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
     from norml.training.train import EVAL_SEED, make_evaluator
 
     _, result = uninterrupted
-    learner = MetaLearner.from_config(small())
+    learner = MetaLearner.from_config(small_config(SMALL))
     row = make_evaluator(learner)(result.state)[0]
     key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(result.state.iteration))
     out = jax.device_get(
@@ -99,9 +95,9 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
         )
 
 
-def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
+def test_evaluation_does_not_change_training(uninterrupted, tmp_path, small_config):
     full_dir, _ = uninterrupted
-    result = train(small(eval_every=0), tmp_path / "run")
+    result = train(small_config(SMALL, eval_every=0), tmp_path / "run")
 
     def strip(rs):
         return [{k: v for k, v in r.items() if not k.startswith("eval_")} for r in rs]
@@ -110,10 +106,12 @@ def test_evaluation_does_not_change_training(uninterrupted, tmp_path):
     assert "eval_post_return" not in result.metrics[-1]
 
 
-def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(uninterrupted, tmp_path, monkeypatch):
+def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
+    uninterrupted, tmp_path, monkeypatch, small_config
+):
     _, full = uninterrupted
     out = tmp_path / "run"
-    config = small()
+    config = small_config(SMALL)
     checkpoint.save(out, full.state._replace(iteration=full.state.iteration - 10), config)
     real_write = checkpoint.write_file
 

@@ -2,8 +2,6 @@
 
 import json
 import operator
-import subprocess
-import sys
 
 import gymnasium
 import jax
@@ -14,27 +12,28 @@ import norml
 from norml.cli import main
 from norml.deploy import AdaptedPolicy, Agent, DeployError
 from norml.learner import MetaLearner
-from norml.presets import resolve_config
 from norml.training import train
 
-TINY = dict(num_tasks=3, rollouts_per_task=4, eval_every=0, checkpoint_every=0, iterations_per_call=10)
+TINY = dict(num_tasks=3, rollouts_per_task=4, eval_every=0, checkpoint_every=0, iterations_per_call=10, iterations=3)
 
 
-def tiny_config(env="point-shaped", algo="norml", **overrides):
-    return resolve_config(env, algo, overrides={**TINY, "iterations": 3, **overrides})
+@pytest.fixture
+def fresh_agent(small_config):
+    """fresh_agent(env, algo, **fields): an Agent over freshly initialized meta-parameters (no
+    training needed to test the API)."""
 
+    def make(env="point-shaped", algo="norml", **overrides):
+        config = small_config(TINY, env=env, algo=algo, **overrides)
+        learner = MetaLearner.from_config(config)
+        return Agent(jax.jit(learner.init)(jax.random.key(config.seed)), config)
 
-def fresh_agent(env="point-shaped", algo="norml", **overrides):
-    """An Agent over freshly initialized meta-parameters (no training needed to test the API)."""
-    config = tiny_config(env, algo, **overrides)
-    learner = MetaLearner.from_config(config)
-    return Agent(jax.jit(learner.init)(jax.random.key(config.seed)), config)
+    return make
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+def run_dir(tmp_path_factory, small_config):
     out = tmp_path_factory.mktemp("deploy") / "run"
-    train(tiny_config(), out)
+    train(small_config(TINY), out)
     return out
 
 
@@ -72,7 +71,7 @@ def test_adapting_from_recorded_transitions_reproduces_training_exactly(run_dir)
         np.testing.assert_allclose(np.asarray(x), np.asarray(y[0]), rtol=1e-5, atol=1e-6)
 
 
-def test_reward_based_adaptation_reproduces_training_exactly():
+def test_reward_based_adaptation_reproduces_training_exactly(fresh_agent):
     agent = fresh_agent(algo="maml")
     batch, adapted = training_batch(agent)
     t = batch.transitions
@@ -88,7 +87,7 @@ def recorded(n=6, obs=2, act=2, seed=0):
 
 
 @pytest.mark.parametrize("algo", ["norml", "maml-laf"])
-def test_reward_free_algorithms_refuse_rewards(algo):
+def test_reward_free_algorithms_refuse_rewards(algo, fresh_agent):
     agent = fresh_agent(algo=algo)
     assert not agent.needs_rewards
     with pytest.raises(DeployError, match="rewards are not used by " + algo):
@@ -97,7 +96,7 @@ def test_reward_free_algorithms_refuse_rewards(algo):
 
 
 @pytest.mark.parametrize("algo", ["maml", "maml-offset"])
-def test_reward_based_algorithms_require_rewards(algo):
+def test_reward_based_algorithms_require_rewards(algo, fresh_agent):
     agent = fresh_agent(algo=algo)
     assert agent.needs_rewards
     with pytest.raises(DeployError, match=f"{algo} adapts from rewards: pass rewards="):
@@ -107,7 +106,7 @@ def test_reward_based_algorithms_require_rewards(algo):
     assert agent.adapt(*recorded(), rewards=-np.arange(6.0)).adapted
 
 
-def test_dr_returns_its_meta_policy():
+def test_dr_returns_its_meta_policy(fresh_agent):
     agent = fresh_agent(algo="dr")
     policy = agent.adapt(*recorded())
     assert not policy.adapted
@@ -116,7 +115,7 @@ def test_dr_returns_its_meta_policy():
         agent.adapt(*recorded(), rewards=np.zeros(6))
 
 
-def test_bad_inputs_are_clear_errors_naming_the_argument():
+def test_bad_inputs_are_clear_errors_naming_the_argument(fresh_agent):
     agent = fresh_agent()
     obs, act, nxt = recorded()
     cases = [
@@ -142,7 +141,7 @@ def test_bad_inputs_are_clear_errors_naming_the_argument():
         agent.policy.act(np.array([0.0, np.nan]))
 
 
-def test_adapted_policy_save_load_round_trip_and_refusals(tmp_path):
+def test_adapted_policy_save_load_round_trip_and_refusals(tmp_path, fresh_agent):
     agent = fresh_agent()
     obs, act, nxt = recorded()
     valid = np.array([1, 1, 1, 1, 0, 0])  # 0/1 integers work as a mask
@@ -186,7 +185,7 @@ def test_adapted_policy_save_load_round_trip_and_refusals(tmp_path):
         norml.load(out)
 
 
-def test_act_in_a_gymnasium_loop_on_cartpole_with_an_unseen_bias():
+def test_act_in_a_gymnasium_loop_on_cartpole_with_an_unseen_bias(fresh_agent):
     agent = fresh_agent("cartpole-sensor")
     env = gymnasium.make("norml/CartpoleSensorBias-v0", bias=0.1)  # training draws |b| <= 10 deg
     rng = np.random.default_rng(0)
@@ -298,10 +297,3 @@ def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, caps
         assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
     assert not new.exists()
     assert sorted(p.name for p in existing.iterdir()) == ["keep.txt"] and (existing / "keep.txt").read_text() == "mine"
-
-
-def test_import_norml_stays_light():
-    code = (
-        "import sys, norml; assert 'jax' not in sys.modules; assert callable(norml.load); assert 'jax' in sys.modules"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)

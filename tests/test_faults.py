@@ -35,20 +35,15 @@ def poison_at_iteration_13(monkeypatch):
     monkeypatch.setattr(MetaLearner, "iteration", poisoned)
 
 
-def config(**overrides):
-    base = dict(
-        iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=5, eval_every=0, iterations_per_call=4
-    )
-    base.update(overrides)
-    return resolve_config("point-shaped", "norml", overrides=base)
+SMALL = dict(iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=5, eval_every=0, iterations_per_call=4)
 
 
-def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13):
+def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13, small_config):
     out = tmp_path / "run"
     with pytest.raises(
         NonFiniteError, match=r"non-finite value in the outer loss at iteration 13: .*last good checkpoint is step 10"
     ):
-        train(config(), out)
+        train(small_config(SMALL), out)
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 13))  # the good iterations only
     assert checkpoint.available(out) == [5, 10]

@@ -15,6 +15,7 @@ from norml.statistics import bootstrap_band, interquartile_mean, interquartile_m
 from norml.training import checkpoint, train
 
 SMALL = dict(
+    seed=0,
     iterations=10,
     num_tasks=4,
     rollouts_per_task=5,
@@ -27,16 +28,12 @@ SMALL = dict(
 )
 
 
-def small(algo, seed=0, env="point-shaped", **overrides):
-    return resolve_config(env, algo, overrides={**SMALL, "seed": seed, **overrides})
-
-
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, small_config):
     """norml (2 seeds, laid out two levels down as ALGO/seed_S) and maml-laf (1 seed)."""
     root = tmp_path_factory.mktemp("runs")
     for algo, seed in (("norml", 0), ("norml", 1), ("maml-laf", 0)):
-        train(small(algo, seed), root / algo / f"seed_{seed}")
+        train(small_config(SMALL, algo=algo, seed=seed), root / algo / f"seed_{seed}")
     return root
 
 
@@ -91,8 +88,8 @@ def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_
     assert set(data["algorithms"]) == {"norml", "maml-laf"}
 
 
-def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, tmp_path):
-    config = small("maml", eval_every=0)
+def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, tmp_path, small_config):
+    config = small_config(SMALL, algo="maml", eval_every=0)
     run = tmp_path / "maml"
     run.mkdir()
     (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))
@@ -112,7 +109,7 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
 
 
-def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs):
+def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_config):
     data = load(figs, "advantage_point-shaped")
     assert [(d["algo"], d["seed"]) for d in data["runs"]] == [("norml", 0), ("norml", 1), ("maml-laf", 0)]
     d = data["runs"][0]
@@ -122,7 +119,7 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs):
     actions = np.stack([np.cos(omega), np.sin(omega)], -1)
     s_next = np.clip(actions, -2.0, 2.0)  # s = (0, 0), no rotation
     np.testing.assert_allclose(d["next_state"], s_next, atol=1e-6)
-    learner = MetaLearner.from_config(small("norml"))
+    learner = MetaLearner.from_config(small_config(SMALL, algo="norml"))
     for c in d["checkpoints"]:
         state, _ = checkpoint.load(runs / "norml" / "seed_0" / "checkpoints" / checkpoint.step_name(c["iteration"]))
         direct = learner.advantage_net(
@@ -202,17 +199,17 @@ def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seed
     assert f"| NoRML | 1 | 10 | {finals['norml'][1]:.3f} | " in report  # the per-seed table
 
 
-def _fake_run(path):
+def _fake_run(path, config):
     path.mkdir(parents=True)
-    (path / "config.json").write_text(json.dumps({"config": small("norml").to_dict()}))
+    (path / "config.json").write_text(json.dumps({"config": config.to_dict()}))
     (path / "metrics.jsonl").write_text(json.dumps({"iteration": 1, "post_return": -1.0}) + "\n")
     return path
 
 
-def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys):
+def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys, small_config):
     empty = tmp_path / "empty"
     empty.mkdir()
-    run = _fake_run(tmp_path / "ok")
+    run = _fake_run(tmp_path / "ok", small_config(SMALL, algo="norml"))
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "config.json").write_text("{not json")
@@ -238,8 +235,8 @@ def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path):
-    train(small("maml"), tmp_path / "maml")
+def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path, small_config):
+    train(small_config(SMALL, algo="maml"), tmp_path / "maml")
     out = tmp_path / "figs"
     result = make_figures([runs / "norml", tmp_path / "maml"], out)
     data = load(out, "rollout_counts_point-shaped")

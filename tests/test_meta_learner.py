@@ -7,17 +7,22 @@ import numpy as np
 import pytest
 
 from norml.learner import MetaLearner
-from norml.presets import resolve_config
 
 tree_map = jax.tree_util.tree_map
 
 
-def tiny_learner(algo, **overrides):
-    base = dict(num_tasks=2, rollouts_per_task=3, horizon=4, policy_hidden=(4,), advantage_hidden=(3,), iterations=5)
-    if algo != "dr":
-        base.update(inner_lr_init=0.3)
-    base.update(overrides)
-    return MetaLearner.from_config(resolve_config("point-shaped", algo, overrides=base))
+TINY = dict(num_tasks=2, rollouts_per_task=3, horizon=4, policy_hidden=(4,), advantage_hidden=(3,), iterations=5)
+
+
+@pytest.fixture
+def tiny_learner(small_config):
+    """tiny_learner(algo, **fields): a MetaLearner on a tiny point-shaped config."""
+
+    def make(algo, **overrides):
+        inner_lr = {} if algo == "dr" else {"inner_lr_init": 0.3}
+        return MetaLearner.from_config(small_config(TINY, inner_lr, algo=algo, **overrides))
+
+    return make
 
 
 def sampled_problem(learner, seed=0):
@@ -53,7 +58,7 @@ def sampled_problem(learner, seed=0):
         ("maml-offset", "scalar", "logprob"),
     ],
 )
-def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, surrogate):
+def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, surrogate, tiny_learner):
     with jax.enable_x64(True):
         learner = tiny_learner(algo, inner_lr_type=inner_lr_type, inner_surrogate=surrogate)
         params, train, test, advantages = sampled_problem(learner)
@@ -126,7 +131,7 @@ def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
         assert float(jnp.max(jnp.abs(hvp - logprob_hvp))) > 1e-3  # the extra term is there
 
 
-def test_first_order_leaves_the_advantage_network_without_gradient():
+def test_first_order_leaves_the_advantage_network_without_gradient(tiny_learner):
     with jax.enable_x64(True):
         learner = tiny_learner("norml", first_order=True, inner_lr_type="scalar")
         params, train, test, advantages = sampled_problem(learner)
@@ -135,7 +140,7 @@ def test_first_order_leaves_the_advantage_network_without_gradient():
         assert float(jnp.abs(grads["inner_lr"])) > 0  # alpha still learns: -sg(g) . dL/dtheta_i
 
 
-def test_reused_sampling_pass_gives_the_general_updates_gradient():
+def test_reused_sampling_pass_gives_the_general_updates_gradient(tiny_learner):
     learner = tiny_learner("norml", inner_lr_type="per_parameter")
     state = learner.init(jax.random.key(0))
     fast_state, fast_metrics = jax.jit(learner.iteration)(state)
@@ -152,7 +157,7 @@ def test_reused_sampling_pass_gives_the_general_updates_gradient():
     np.testing.assert_allclose(fast_metrics["grad_norm"], slow_metrics["grad_norm"], rtol=1e-4)
 
 
-def test_norml_adaptation_cannot_see_rewards():
+def test_norml_adaptation_cannot_see_rewards(tiny_learner):
     learner = tiny_learner("norml")
     params, train, _, _ = sampled_problem(learner)
     other_rewards = train._replace(rewards=jax.random.normal(jax.random.key(5), train.rewards.shape) * 100)
@@ -172,7 +177,7 @@ def test_norml_adaptation_cannot_see_rewards():
     )
 
 
-def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
+def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
     learner = tiny_learner("norml", inner_lr_init=0.0)  # alpha = 0: adapted = theta + offset exactly
     params = learner.init_params(jax.random.key(0))
     params["offset"] = tree_map(lambda p: jnp.full_like(p, 0.25), params["offset"])
@@ -202,7 +207,7 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it():
     assert float(m0["post_return"]) != float(m1["post_return"])
 
 
-def test_domain_randomization_does_not_adapt():
+def test_domain_randomization_does_not_adapt(tiny_learner):
     learner = tiny_learner("dr")
     params, train, _, _ = sampled_problem(learner)
     assert set(params) == {"policy"}
@@ -212,7 +217,7 @@ def test_domain_randomization_does_not_adapt():
 
 
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
-def test_every_algorithm_iterates_with_finite_metrics(algo):
+def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
     learner = tiny_learner(algo, ppo_epochs=2, ppo_minibatches=2)
     state = learner.init(jax.random.key(0))
     step = jax.jit(learner.iteration)

@@ -6,22 +6,17 @@ import numpy as np
 import pytest
 
 from norml.cli import CliError, main, parse_seeds
-from norml.presets import resolve_config
 from norml.training import checkpoint
 from norml.training.loggers import is_timing_key
 from norml.training.train import train, train_seeds
 
-
-def small(**overrides):
-    base = dict(iterations=8, num_tasks=4, rollouts_per_task=5, eval_every=4, eval_tasks=3, checkpoint_every=4)
-    base.update(overrides)
-    return resolve_config("point-shaped", "norml", overrides=base)
+SMALL = dict(iterations=8, num_tasks=4, rollouts_per_task=5, eval_every=4, eval_tasks=3, checkpoint_every=4)
 
 
-def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path):
-    multi = train_seeds(small(), [0, 5], tmp_path / "multi")
+def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path, small_config):
+    multi = train_seeds(small_config(SMALL), [0, 5], tmp_path / "multi")
     for seed, result in zip([0, 5], multi, strict=True):
-        single = train(small(seed=seed))
+        single = train(small_config(SMALL, seed=seed))
         for key in ("pre_return", "post_return", "outer_loss", "eval_post_return"):
             a = [m[key] for m in result.metrics if key in m]
             b = [m[key] for m in single.metrics if key in m]

@@ -25,14 +25,11 @@ def test_norml_learns_point_shaped_within_a_few_dozen_iterations():
     assert last > -9.0
 
 
-def small(algo="norml", **overrides):
-    base = dict(iterations=7, num_tasks=4, rollouts_per_task=5)
-    base.update(overrides)
-    return resolve_config("point-shaped", algo, overrides=base)
+SMALL = dict(iterations=7, num_tasks=4, rollouts_per_task=5)
 
 
-def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path):
-    train(small(iterations=1, eval_every=0), tmp_path / "run")
+def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path, small_config):
+    train(small_config(SMALL, iterations=1, eval_every=0), tmp_path / "run")
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
     versions = meta["versions"]
     assert set(versions) == {"jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium"}
@@ -42,11 +39,11 @@ def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path):
     assert package_versions(("norml-no-such-package",)) == {"norml-no-such-package": "not installed"}
 
 
-def test_same_seed_gives_identical_metrics_and_chunking_does_not_matter():
-    a = train(small(iterations_per_call=10))
-    b = train(small(iterations_per_call=3))  # chunks of 3, 3 and a last one of 1
+def test_same_seed_gives_identical_metrics_and_chunking_does_not_matter(small_config):
+    a = train(small_config(SMALL, iterations_per_call=10))
+    b = train(small_config(SMALL, iterations_per_call=3))  # chunks of 3, 3 and a last one of 1
     assert strip_timing(a.metrics) == strip_timing(b.metrics)
-    c = train(small(seed=1))
+    c = train(small_config(SMALL, seed=1))
     assert [m["post_return"] for m in c.metrics] != [m["post_return"] for m in a.metrics]
 
 
@@ -69,8 +66,8 @@ def read_events(run_dir):
     return scalars
 
 
-def test_tensorboard_events_and_timing_breakdown(tmp_path):
-    result = train(small(iterations=6, eval_every=3, eval_tasks=2, profile_every=3), tmp_path / "run")
+def test_tensorboard_events_and_timing_breakdown(tmp_path, small_config):
+    result = train(small_config(SMALL, iterations=6, eval_every=3, eval_tasks=2, profile_every=3), tmp_path / "run")
     scalars = read_events(tmp_path / "run")
     post = [v for _, v in sorted(scalars["returns/train_post_adaptation"])]
     np.testing.assert_allclose(post, [m["post_return"] for m in result.metrics], rtol=1e-6)
@@ -90,8 +87,8 @@ def test_tensorboard_events_and_timing_breakdown(tmp_path):
     assert all(m["time_per_iteration"] > 0 for m in result.metrics)
 
 
-def test_metrics_rows_hold_the_documented_fields():
-    result = train(small(iterations=3))
+def test_metrics_rows_hold_the_documented_fields(small_config):
+    result = train(small_config(SMALL, iterations=3))
     assert [m["iteration"] for m in result.metrics] == [1, 2, 3]
     for key in ("pre_return", "post_return", "env_steps", "wall_time", "outer_loss", "grad_norm", "offset_norm"):
         assert key in result.metrics[0]
