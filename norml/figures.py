@@ -618,7 +618,8 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
         "(Cartesian; black line: A = 0)",
         fontsize=10,
     )
-    fig.tight_layout()
+    # leave the top ~0.4 inch to the suptitle: tight_layout alone lays the first row's titles over it
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.4 / fig.get_figheight()))
     return _save(fig, out, name)
 
 

@@ -1,11 +1,12 @@
 """Copy the small artifacts of experiment folders into results/, for committing.
 
-usage: python scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA] [--all-checkpoints]
+usage: python scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA] [--checkpoints auto|all|latest]
 
 SRC is an experiment folder (`norml experiment NAME --out SRC`); it lands in results/<basename>.
-Per run directory: config.json, metrics.jsonl and the latest checkpoint (every checkpoint with
---all-checkpoints or when the run kept them all, keep_checkpoints = 0: the advantage figures
-draw A_psi at each). Per experiment: figures/*.json, report.md and summary.json, plus
+Per run directory: config.json, metrics.jsonl and the latest checkpoint (`--checkpoints auto`,
+the default, copies every checkpoint of a run that kept them all, keep_checkpoints = 0: the
+advantage figures draw A_psi at each; `all` / `latest` force either). Per experiment:
+figures/*.json, report.md and summary.json, plus
 PROVENANCE.json (the code commit that trained it, the copy time, the sizes). TensorBoard
 files and older checkpoints stay behind: `norml figures results/NAME` and `norml claims
 results/` redraw everything from what is copied, and `norml train --resume` continues a run.
@@ -27,7 +28,7 @@ def _size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def copy_run(run: Path, dest: Path, all_checkpoints: bool) -> None:
+def copy_run(run: Path, dest: Path, checkpoints_mode: str) -> None:
     dest.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
         shutil.copy2(run / name, dest / name)
@@ -36,7 +37,7 @@ def copy_run(run: Path, dest: Path, all_checkpoints: bool) -> None:
     if not latest.is_file():
         return  # a run without a checkpoint yet: its metrics still count
     config = json.loads((run / "config.json").read_text())["config"]
-    keep_all = all_checkpoints or config.get("keep_checkpoints", 3) == 0
+    keep_all = checkpoints_mode == "all" or (checkpoints_mode == "auto" and config.get("keep_checkpoints", 3) == 0)
     steps = sorted(p for p in checkpoints.iterdir() if p.is_dir() and p.name.startswith("step_"))
     chosen = steps if keep_all else [checkpoints / latest.read_text().strip()]
     out = dest / "checkpoints"
@@ -48,11 +49,11 @@ def copy_run(run: Path, dest: Path, all_checkpoints: bool) -> None:
     shutil.copy2(latest, out / "latest")
 
 
-def collect(src: Path, into: Path, commit: str | None, all_checkpoints: bool) -> dict:
+def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "auto") -> dict:
     dest = into / src.name
     runs = sorted(p.parent for p in src.rglob("config.json") if (p.parent / "metrics.jsonl").is_file())
     for run in runs:
-        copy_run(run, dest / run.relative_to(src), all_checkpoints)
+        copy_run(run, dest / run.relative_to(src), checkpoints_mode)
     figures = src / "figures"
     if figures.is_dir():
         (dest / "figures").mkdir(parents=True, exist_ok=True)
@@ -75,12 +76,12 @@ def main(argv=None) -> int:
     parser.add_argument("sources", nargs="+", type=Path)
     parser.add_argument("--into", type=Path, required=True)
     parser.add_argument("--commit", help="the commit of the code that trained these runs")
-    parser.add_argument("--all-checkpoints", action="store_true")
+    parser.add_argument("--checkpoints", choices=("auto", "all", "latest"), default="auto")
     args = parser.parse_args(argv)
     for src in args.sources:
         if not src.is_dir():
             parser.error(f"{str(src)!r} is not a directory")
-        p = collect(src, args.into, args.commit, args.all_checkpoints)
+        p = collect(src, args.into, args.commit, args.checkpoints)
         print(f"{src} -> {args.into / src.name}: {len(p['runs'])} run(s), {p['bytes'] / 1e6:.1f} MB")
     return 0
 

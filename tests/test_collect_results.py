@@ -51,3 +51,34 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path):
     assert main(["train", "--resume", str(run), "--iterations", "6", "--quiet"]) == 0
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 7))
+
+
+def _fake_run(root, keep):
+    run = root / "exp" / "norml" / "seed_0"
+    for step in ("step_000001", "step_000002"):
+        (run / "checkpoints" / step).mkdir(parents=True)
+        (run / "checkpoints" / step / "arrays.npz").write_bytes(b"x")
+    (run / "checkpoints" / "latest").write_text("step_000002")
+    (run / "config.json").write_text(json.dumps({"config": {"keep_checkpoints": keep}}))
+    (run / "metrics.jsonl").write_text("{}\n")
+    (run / "tensorboard").mkdir()
+    return run
+
+
+@pytest.mark.parametrize(
+    ("keep", "mode", "expected"),
+    [
+        (0, "auto", ["latest", "step_000001", "step_000002"]),
+        (3, "auto", ["latest", "step_000002"]),
+        (0, "latest", ["latest", "step_000002"]),
+        (3, "all", ["latest", "step_000001", "step_000002"]),
+    ],
+)
+def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected):
+    _fake_run(tmp_path, keep)
+    assert (
+        _collect_module().main([str(tmp_path / "exp"), "--into", str(tmp_path / "results"), "--checkpoints", mode]) == 0
+    )
+    copied = tmp_path / "results" / "exp" / "norml" / "seed_0"
+    assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == expected
+    assert not (copied / "tensorboard").exists()
