@@ -126,3 +126,28 @@ def test_training_program_calls_no_lapack_kernel(env, algo):
     state = jax.vmap(learner.init)(jax.numpy.stack([jax.random.key(0), jax.random.key(1)]))
     text = make_chunk_runner(learner, state, seeds_axis=True).lower(state, 1).as_text()
     assert "func.func" in text and "lapack" not in text.lower()
+
+
+def test_a_resumed_run_continues_the_same_wandb_run(tmp_path, small_config, monkeypatch):
+    import sys
+    import types
+
+    inits = []
+
+    class FakeRun:
+        def log(self, row, step):
+            pass
+
+        def finish(self):
+            pass
+
+    fake = types.SimpleNamespace(init=lambda **kwargs: inits.append(kwargs) or FakeRun())
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    config = small_config(SMALL, iterations=2, eval_every=0, tensorboard=False, wandb_project="p", checkpoint_every=1)
+    train(config, tmp_path / "run")
+    train(config.replace(iterations=3), tmp_path / "run", resume=True)
+    first, resumed = inits
+    assert first["id"] == resumed["id"] and first["resume"] == resumed["resume"] == "allow"
+    assert (tmp_path / "run" / "wandb_id").read_text().strip() == first["id"]
+    train(config, tmp_path / "other")  # another run directory is another W&B run
+    assert inits[2]["id"] != first["id"]

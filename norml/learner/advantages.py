@@ -38,8 +38,11 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     """x = a^-1 b for a symmetric positive definite a [n, n], b [n], by Cholesky in plain JAX ops.
 
     Not jnp.linalg.solve: jaxlib >= 0.10's batched LAPACK kernels wait on sub-tasks in XLA's CPU
-    thread pool from inside that pool, which deadlocked a vmapped training program on 2 cores.
-    A matrix that is not positive definite in float32 gives NaN (the caller retries).
+    thread pool from inside that pool, which deadlocked a vmapped training program on 2 cores
+    (upstream: jax-ml/jax#36927). Float32 is accurate enough here: against a float64 lstsq
+    reference the meta-gradient's cosine stayed >= 0.999 on point-sparse, cartpole and cheetah
+    batches with Gram condition numbers up to 1e21 (scripts/diagnose_checkpoint.py). A matrix
+    that is not positive definite in float32 gives NaN (the caller retries).
     """
     n = a.shape[-1]
     index = jnp.arange(n)

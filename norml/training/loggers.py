@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import secrets
 from pathlib import Path
 
 from norml.config import TrainConfig
+from norml.fsutil import write_text_atomic
 
 # TensorBoard groups (the part before the slash); anything else goes under "other/"
 _GROUPS = {
@@ -47,6 +49,20 @@ class TensorBoardLogger:
         self.writer.close()
 
 
+WANDB_ID_FILE = "wandb_id"
+
+
+def wandb_run_id(run_dir: Path) -> str:
+    """The run directory's W&B run id: made once, kept in RUN_DIR/wandb_id, so that `--resume`
+    continues the same W&B run instead of opening a new one."""
+    path = run_dir / WANDB_ID_FILE
+    if path.is_file():
+        return path.read_text().strip()
+    run_id = secrets.token_hex(8)
+    write_text_atomic(path, run_id + "\n")
+    return run_id
+
+
 class WandbLogger:
     """Rows to a Weights & Biases run (only when `wandb_project` is set and wandb is installed)."""
 
@@ -56,7 +72,12 @@ class WandbLogger:
         except ImportError:
             raise ImportError("wandb_project is set but Weights & Biases is not installed: pip install wandb") from None
         self.run = wandb.init(
-            project=config.wandb_project, config=config.to_dict(), dir=str(run_dir), name=run_dir.name, resume="allow"
+            project=config.wandb_project,
+            config=config.to_dict(),
+            dir=str(run_dir),
+            name=run_dir.name,
+            id=wandb_run_id(run_dir),
+            resume="allow",
         )
 
     def log(self, row: dict) -> None:
