@@ -106,10 +106,16 @@ def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats:
     }
 
 
-def whole_process(env: str, algo: str, iterations: int) -> float:
-    """Wall-clock seconds of `norml train` in a fresh process: import, compile, run, write."""
+def whole_process(env: str, algo: str, iterations: int, cache: str | None = None) -> float:
+    """Wall-clock seconds of `norml train` in a fresh process: import, compile, run, write.
+
+    `cache`: the compilation cache directory (NORML_CACHE_DIR); None turns the cache off.
+    """
     import tempfile
 
+    environment = {**os.environ, "NORML_COMPILATION_CACHE": "on" if cache else "off"}
+    if cache:
+        environment["NORML_CACHE_DIR"] = cache
     with tempfile.TemporaryDirectory() as out:
         cmd = [
             sys.executable,
@@ -128,7 +134,7 @@ def whole_process(env: str, algo: str, iterations: int) -> float:
             "--force",
         ]
         start = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
+        subprocess.run(cmd, check=True, capture_output=True, env=environment)
         return time.perf_counter() - start
 
 
@@ -138,7 +144,11 @@ def main() -> None:
     parser.add_argument("--algos", default=",".join(ALGORITHM_NAMES))
     parser.add_argument("--iterations", type=int, default=20, help="iterations per timed call")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--whole-process", action="store_true", help="also time 1000 iterations of `norml train`")
+    parser.add_argument(
+        "--whole-process",
+        action="store_true",
+        help="also time 1000 iterations of `norml train`, cold and with a warm compilation cache",
+    )
     parser.add_argument("--seeds-speedup", type=int, metavar="S", help="also time S vmapped seeds against one seed")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args()
@@ -184,9 +194,24 @@ def main() -> None:
     if args.whole_process:
         for env in args.envs.split(","):
             for algo in args.algos.split(","):
-                seconds = whole_process(env, algo, 1000)
-                rows.append({"env": env, "algo": algo, "whole_process_1000_iterations_s": round(seconds, 2)})
-                print(f"whole process, 1000 iterations of {env} {algo}: {seconds:.1f} s", flush=True)
+                import tempfile
+
+                with tempfile.TemporaryDirectory() as cache:  # empty: the first run compiles, the second loads
+                    cold = whole_process(env, algo, 1000, cache)
+                    warm = whole_process(env, algo, 1000, cache)
+                rows.append(
+                    {
+                        "env": env,
+                        "algo": algo,
+                        "whole_process_1000_iterations_cold_s": round(cold, 2),
+                        "whole_process_1000_iterations_warm_s": round(warm, 2),
+                    }
+                )
+                print(
+                    f"whole process, 1000 iterations of {env} {algo}: cold {cold:.1f} s, warm {warm:.1f} s "
+                    f"(compilation cache; {cold / warm:.2f}x)",
+                    flush=True,
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -337,6 +337,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        from norml.compilation_cache import enable_compilation_cache
+
+        enable_compilation_cache()  # before anything compiles; NORML_COMPILATION_CACHE=off turns it off
         if args.command == "train":
             return _train(args)
         if args.command == "presets":

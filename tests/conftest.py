@@ -4,6 +4,8 @@ import pytest
 
 # Tests run on the CPU with XLA's default single-device setup, whatever the machine has.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# and compile afresh: the tests that run `norml` in-process must not read or fill the user's cache
+os.environ.setdefault("NORML_COMPILATION_CACHE", "off")
 
 
 @pytest.fixture(scope="session")
