@@ -69,9 +69,14 @@ class Results:
 
 # ---------------------------------------------------------------------------------- measurements
 def finals(runs: list[Run]) -> list[float]:
-    """Each seed's final held-out eval_post_return (seeds without one are left out)."""
-    values = [final_held_out(r.metrics) for r in runs]
-    return [v[1] for v in values if v is not None and math.isfinite(v[1])]
+    """Each finished seed's final held-out eval_post_return: the evaluation at the run's last
+    iteration (`config.iterations`). Unfinished runs and runs without it are left out."""
+    values = []
+    for run in runs:
+        final = final_held_out(run.metrics)
+        if final is not None and final[0] >= run.config.iterations and math.isfinite(final[1]):
+            values.append(final[1])
+    return values
 
 
 def first_solved(run: Run, threshold: float) -> float:

@@ -10,7 +10,7 @@ def write_run(root, experiment, algo, seed, env, evals, every=50):
     """A run directory with held-out evaluations `evals` at iterations every, 2 every, ..."""
     run = root / experiment / algo / f"seed_{seed}"
     run.mkdir(parents=True)
-    config = {"env": env, "algo": algo, "seed": seed, "eval_every": every}
+    config = {"env": env, "algo": algo, "seed": seed, "eval_every": every, "iterations": every * len(evals)}
     if algo == "dr":
         config.update(inner_lr_init=0.0, inner_lr_type="fixed")
     (run / "config.json").write_text(json.dumps({"config": config}))
@@ -59,6 +59,20 @@ def test_a_reversed_outcome_does_not_hold_and_overlap_is_inconclusive(tmp_path):
         verdicts(tmp_path / "b")["MAML degrades dramatically with sparse rewards: NoRML ends above it"].status
         == "inconclusive"
     )
+
+
+def test_unfinished_runs_do_not_count(tmp_path):
+    env = "point-sparse"
+    for seed in range(3):
+        write_run(tmp_path, "fig3c", "norml", seed, env, [-90, -1.5])
+        write_run(tmp_path, "fig3c", "maml", seed, env, [-90, -80])
+    unfinished = tmp_path / "fig3c" / "norml" / "seed_9"
+    write_run(tmp_path, "fig3c", "norml", 9, env, [-90, -95])
+    config = json.loads((unfinished / "config.json").read_text())
+    config["config"]["iterations"] = 1000  # it stopped at iteration 100 of 1000
+    (unfinished / "config.json").write_text(json.dumps(config))
+    v = verdicts(tmp_path)["NoRML adapts on the sparse point task"]
+    assert v.status == HOLDS and "3 seeds" in v.result and "solved 3/3" in v.result
 
 
 def test_readme_section_is_replaced_between_the_markers_only(tmp_path, capsys):
