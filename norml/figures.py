@@ -614,12 +614,12 @@ def draw_advantage(runs_data: list[dict], env: str, out: Path, name: str) -> lis
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.suptitle(
-        f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s') against w, phi = 0 "
-        "(Cartesian; black line: A = 0)",
-        fontsize=10,
+        f"{env}: learned advantage A_psi(s=(0,0), a=(cos w, sin w), s')\n"
+        "against w on the task phi = 0 (Cartesian; black line: A = 0)",
+        fontsize=9,
     )
-    # leave the top ~0.4 inch to the suptitle: tight_layout alone lays the first row's titles over it
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.4 / fig.get_figheight()))
+    # leave the top ~0.55 inch to the two-line suptitle: tight_layout alone lays the first row over it
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.55 / fig.get_figheight()))
     return _save(fig, out, name)
 
 
