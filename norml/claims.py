@@ -68,15 +68,20 @@ class Results:
 
 
 # ---------------------------------------------------------------------------------- measurements
-def finals(runs: list[Run]) -> list[float]:
-    """Each finished seed's final held-out eval_post_return: the evaluation at the run's last
-    iteration (`config.iterations`). Unfinished runs and runs without it are left out."""
-    values = []
+def finished(runs: list[Run]) -> list[Run]:
+    """The runs that reached their last iteration (`config.iterations`) with a held-out
+    evaluation there; only these count for any claim."""
+    done = []
     for run in runs:
         final = final_held_out(run.metrics)
         if final is not None and final[0] >= run.config.iterations and math.isfinite(final[1]):
-            values.append(final[1])
-    return values
+            done.append(run)
+    return done
+
+
+def finals(runs: list[Run]) -> list[float]:
+    """Each finished seed's final held-out eval_post_return."""
+    return [final_held_out(run.metrics)[1] for run in finished(runs)]  # type: ignore[index]
 
 
 def first_solved(run: Run, threshold: float) -> float:
@@ -114,8 +119,8 @@ def compare(x: list[float], y: list[float]) -> tuple[str, str]:
 
 def _faster(runs_x, runs_y, threshold) -> tuple[str, str]:
     # earlier is better: compare the negated first-solve iterations
-    x = [-first_solved(r, threshold) for r in runs_x]
-    y = [-first_solved(r, threshold) for r in runs_y]
+    x = [-first_solved(r, threshold) for r in finished(runs_x)]
+    y = [-first_solved(r, threshold) for r in finished(runs_y)]
     text, status = compare(x, y)
 
     def iqm(v):
@@ -259,19 +264,22 @@ def _cheetah_speed(results):
     runs = _need(results, "fig6a", ("norml", "maml")) or _need(results, "fig7", ("norml", "maml"))
     if runs is None:
         return "", NOT_RUN
+    norml, maml = finished(runs["norml"]), finished(runs["maml"])
 
     def area(r):
         return float(np.mean([row["eval_post_return"] for row in r.metrics if "eval_post_return" in row]))
 
-    final_text, final_status = compare(finals(runs["norml"]), finals(runs["maml"]))
-    if len(runs["norml"]) < 2 or len(runs["maml"]) < 2:
-        fx, fy = finals(runs["norml"]), finals(runs["maml"])
-        status = HOLDS if min(fx) > max(fy) and area(runs["norml"][0]) > area(runs["maml"][0]) else FAILS
+    if len(norml) < 2 or len(maml) < 2:  # no interval: every NoRML seed must beat every MAML seed
+        fx, fy = finals(norml), finals(maml)
+        ax, ay = [area(r) for r in norml], [area(r) for r in maml]
+        status = HOLDS if min(fx) > max(fy) and min(ax) > max(ay) else FAILS
         return (
-            f"one seed each: final {fmt(fx[0], 0)} vs {fmt(fy[0], 0)}, mean of the held-out curve "
-            f"{area(runs['norml'][0]):.0f} vs {area(runs['maml'][0]):.0f} (too few seeds for a CI)"
+            f"{len(norml)} vs {len(maml)} seed(s): final {' / '.join(fmt(v, 0) for v in fx)} vs "
+            f"{' / '.join(fmt(v, 0) for v in fy)}, mean of the held-out curve {' / '.join(f'{v:.0f}' for v in ax)} vs "
+            f"{' / '.join(f'{v:.0f}' for v in ay)} (too few seeds for a CI)"
         ), status
-    speed_text, speed_status = compare([area(r) for r in runs["norml"]], [area(r) for r in runs["maml"]])
+    final_text, final_status = compare(finals(norml), finals(maml))
+    speed_text, speed_status = compare([area(r) for r in norml], [area(r) for r in maml])
     return (
         f"final {final_text}; curve mean {speed_text}",
         HOLDS if final_status == speed_status == HOLDS else final_status,

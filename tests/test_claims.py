@@ -102,3 +102,36 @@ def test_an_unreadable_results_folder_is_an_error_not_a_missing_experiment(tmp_p
     assert main(["claims", str(tmp_path)]) == 2
     assert "config.json is not valid JSON" in capsys.readouterr().err
     assert main(["claims", str(tmp_path / "nowhere")]) == 2
+
+
+def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
+    env = "halfcheetah-motor"
+    write_run(tmp_path, "fig7", "norml", 0, env, [500, 1500, 2000])
+    write_run(tmp_path, "fig7", "maml", 0, env, [50, 60, 70])
+    figures = tmp_path / "fig7" / "figures"
+    figures.mkdir()
+    counts = [1, 2, 5, 10, 25, 50]
+    rollouts = {
+        "rollout_counts": counts,
+        "algorithms": {
+            "norml": {"post_mean": [1950, 1990, 1960, 1980, 1950, 2000]},  # K = 1 within 90 % of the best
+            "maml": {"post_mean": [20, 30, 90, 100, 95, 98]},  # needs K = 5
+        },
+    }
+    (figures / "rollout_counts_halfcheetah-motor.json").write_text(json.dumps(rollouts))
+    (tmp_path / "fig6b" / "figures").mkdir(parents=True)
+    pitch = {
+        "algorithms": {
+            "norml": {"std": 0.10, "mean_return": 2000, "iteration": 1000, "seed": 0},
+            "dr": {"std": 0.13, "mean_return": 1900, "iteration": 1000, "seed": 0},
+        }
+    }
+    (tmp_path / "fig6b" / "figures" / "pitch_halfcheetah-motor.json").write_text(json.dumps(pitch))
+    v = verdicts(tmp_path)
+    speed = v["NoRML beats MAML in speed and final return on the half cheetah"]
+    assert speed.status == HOLDS and "1 vs 1 seed(s): final 2000 vs 70" in speed.result
+    assert v["NoRML adapts from one rollout, MAML needs five or more"].status == HOLDS
+    assert v["DR's cheetah gait pitches more than fine-tuned NoRML's"].status == HOLDS
+    rollouts["algorithms"]["maml"]["post_mean"] = [95, 96, 97, 98, 99, 100]  # MAML adapts from one rollout too
+    (figures / "rollout_counts_halfcheetah-motor.json").write_text(json.dumps(rollouts))
+    assert verdicts(tmp_path)["NoRML adapts from one rollout, MAML needs five or more"].status == FAILS
