@@ -17,10 +17,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from norml.algorithms import ALGORITHM_NAMES
-
-
-class ConfigError(ValueError):
-    """A config value or file that cannot be used; the message names the problem."""
+from norml.errors import ConfigError
 
 
 def _doc(text: str, **kwargs) -> Any:

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from norml.envs.base import Env, EnvState, StepResult, Task
 from norml.envs.cartpole import CartpoleSensorEnv, CartpoleTask
 from norml.envs.point import PointEnv, PointTask
+from norml.errors import UnknownEnvError
 
 if TYPE_CHECKING:
     from norml.config import TrainConfig
@@ -31,10 +32,6 @@ def _halfcheetah(config):
 
 
 ENV_NAMES: tuple[str, ...] = tuple(_REGISTRY)
-
-
-class UnknownEnvError(ValueError):
-    pass
 
 
 def make(name: str, config: TrainConfig | None = None) -> Env:

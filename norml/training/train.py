@@ -23,6 +23,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
+from norml.errors import NonFiniteError
 from norml.fsutil import writable_dir_problem, write_text_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.statistics import per_task_mean_and_ci
@@ -32,10 +33,6 @@ from norml.training.profile import make_profiler
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
-
-
-class NonFiniteError(RuntimeError):
-    """Training produced a NaN or Inf; nothing of that iteration was saved."""
 
 
 # checked in this order: the first non-finite quantity of an iteration is the one reported
