@@ -10,13 +10,14 @@ from pathlib import Path
 
 from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, field_help, load_config_file
+from norml.errors import NormlError
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3  # training diverged: not a usage error, but a clean stop
 
 
-class CliError(Exception):
-    """A user error: printed as one line, exit code 2."""
+class CliError(NormlError):
+    """A user error on the command line: printed as one line, exit code 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -366,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             return cli_figures.run_claims(args)
         parser.print_help()
         return EXIT_USAGE
-    except (CliError, ConfigError) as exc:
+    except NormlError as exc:  # bad input of any kind: one line, no traceback
         print(f"norml: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

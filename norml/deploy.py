@@ -32,6 +32,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig, apply_overrides, validate
+from norml.errors import NormlError
 from norml.fsutil import write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.networks import GaussianPolicy
@@ -44,7 +45,7 @@ POLICY_ARRAYS = "policy.npz"
 POLICY_META = "policy.json"
 
 
-class DeployError(ValueError):
+class DeployError(NormlError, ValueError):
     """Bad input to the deployment API (arrays, directories); the message names the problem."""
 
 

@@ -3,6 +3,11 @@
 Every error a user can cause (a bad config value, an unknown env, a missing or corrupt run
 directory, a checkpoint that does not fit) is a `NormlError`; its message names the problem.
 `NonFiniteError` is not one: it reports a training that diverged (exit code 3), not bad input.
+
+The other subclasses live beside the code that raises them, each also a `ValueError`:
+`CheckpointError` (norml.training.checkpoint), `RunDirError` (norml.training.train),
+`DeployError` (norml.deploy), `FiguresError` (norml.figures), `ExperimentError`
+(norml.experiments), `SweepError` (norml.sweep) and `CliError` (norml.cli).
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from norml.algorithms import ALGORITHM_NAMES
+from norml.errors import NormlError
 
 ALL = ALGORITHM_NAMES
 
@@ -73,8 +74,8 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
-class ExperimentError(ValueError):
-    pass
+class ExperimentError(NormlError, ValueError):
+    """An unknown experiment name; the message lists the experiments."""
 
 
 def _state_of(out: Path, seeds: tuple[int, ...], iterations: int) -> str:

@@ -39,6 +39,7 @@ import numpy as np
 
 from norml.algorithms import ALGORITHMS
 from norml.config import ConfigError, TrainConfig, apply_overrides, validate
+from norml.errors import NormlError
 from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
 from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
 from norml.statistics import bootstrap_band
@@ -60,7 +61,7 @@ COLORS = {
 BAND = "95 % percentile bootstrap of the mean over seeds (none for one seed)"
 
 
-class FiguresError(ValueError):
+class FiguresError(NormlError, ValueError):
     """Runs that cannot be found or read, or an unusable output directory; one line."""
 
 

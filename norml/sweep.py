@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from norml.config import ConfigError, TrainConfig, load_config_file
+from norml.errors import NormlError
 from norml.fsutil import write_text_atomic
 
 SWEPT = ("outer_lr", "inner_lr_init", "log_std_init")
@@ -50,7 +51,7 @@ INSTALL_HINT = "norml sweep needs Optuna: pip install 'norml[sweep]' (or pip ins
 EXIT_NO_COMPLETE_TRIAL = 1
 
 
-class SweepError(ConfigError):
+class SweepError(NormlError, ValueError):
     """A sweep that cannot start (printed as one `norml: error:` line, exit 2)."""
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig, apply_overrides, validate
+from norml.errors import NormlError
 from norml.fsutil import write_bytes_atomic, write_bytes_synced, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 
@@ -34,7 +35,7 @@ CHECKPOINT_DIR = "checkpoints"
 LATEST = "latest"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(NormlError, ValueError):
     """A checkpoint that is missing, damaged or incompatible; the message says which."""
 
 

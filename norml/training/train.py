@@ -23,7 +23,7 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
-from norml.errors import NonFiniteError
+from norml.errors import NonFiniteError, NormlError
 from norml.fsutil import writable_dir_problem, write_text_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.statistics import per_task_mean_and_ci
@@ -54,7 +54,7 @@ def _first_nonfinite(rows: list[dict]) -> tuple[int, str] | None:
     return None
 
 
-class RunDirError(ValueError):
+class RunDirError(NormlError, ValueError):
     """The output directory cannot be used (it exists, or cannot be written)."""
 
 
