@@ -77,7 +77,7 @@ def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict 
         raw = raw_batch_throughput(
             config.num_tasks * config.rollouts_per_task,
             300,
-            config.sim_threads,
+            int(config.env_options.get("sim_threads", 0)),
             control_std=float(jax.numpy.exp(config.log_std_init)),
         )
         row["raw_mujoco_batch_steps_per_s"] = round(raw)

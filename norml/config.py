@@ -20,6 +20,17 @@ from norml.algorithms import ALGORITHM_NAMES
 from norml.errors import ConfigError
 
 
+class EnvKwargs(tuple):
+    """An env's options: sorted (name, value) pairs of JSON scalars (or tuples of them); hashable.
+
+    From a config file it is an object ({"reference_observation": true}); on the command line
+    `--env-kwargs name=value,name=value` (values read as JSON where they parse, else as text).
+    """
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self)
+
+
 def _doc(text: str, **kwargs) -> Any:
     return field(metadata={"doc": text}, **kwargs)
 
@@ -27,7 +38,12 @@ def _doc(text: str, **kwargs) -> Any:
 @dataclass(frozen=True)
 class TrainConfig:
     # what to train
-    env: str = _doc("environment name", default="point-shaped")
+    env: str = _doc(
+        "environment name (a registered name, or MODULE:NAME to import MODULE first)", default="point-shaped"
+    )
+    env_kwargs: EnvKwargs = _doc(
+        "the env's options, name=value,... (e.g. reference_observation=true, sim_backend=mjx)", default=EnvKwargs()
+    )
     algo: str = _doc("algorithm: " + ", ".join(ALGORITHM_NAMES), default="norml")
     seed: int = _doc("seed of everything (init, tasks, env noise, actions)", default=0)
     iterations: int = _doc("outer (meta) iterations", default=1000)
@@ -73,14 +89,6 @@ class TrainConfig:
     # baseline
     baseline_ridge: float = _doc("ridge of the linear feature baseline", default=1e-5)
     whiten_baseline_targets: bool = _doc("standardize returns before the baseline fit", default=False)
-    # simulation
-    sim_backend: Literal["auto", "mujoco-batch", "mjx"] = _doc(
-        "simulator of MuJoCo envs: auto = mjx on an accelerator, mujoco-batch (C MuJoCo) on CPU", default="auto"
-    )
-    sim_threads: int = _doc("threads of the mujoco-batch simulator (0 = all cores)", default=0)
-    cartpole_reference_observation: bool = _doc(
-        "cartpole: reproduce the reference's observation (velocity inputs constant -1)", default=False
-    )
     # evaluation and checkpoints
     eval_every: int = _doc("evaluate on the held-out tasks every N iterations and at the end (0 = never)", default=50)
     eval_tasks: int = _doc("held-out tasks per evaluation (K rollouts each, to adapt and to score)", default=20)
@@ -99,10 +107,58 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+        """JSON-ready: tuples as lists, env_kwargs as an object."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, EnvKwargs):
+                value = {k: list(v) if isinstance(v, tuple) else v for k, v in value}
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """The config of a stored dict (config.json's "config"), checked field by field.
+
+        Runs written before env options moved into env_kwargs (cartpole_reference_observation,
+        sim_backend, sim_threads) load as the same config in today's fields.
+        """
+        if not isinstance(data, dict):
+            raise ConfigError(f"a config must be an object of field: value pairs, got {type(data).__name__}")
+        return validate(apply_overrides(cls(), migrate_legacy_fields(data)))
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """env_kwargs as a dict, for `norml.envs.make(config.env, **config.env_options)`."""
+        return self.env_kwargs.as_dict()
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(TrainConfig))
+# fields that older versions had, and where their values live now: (env, env_kwargs name, default)
+_LEGACY_ENV_FIELDS = {
+    "cartpole_reference_observation": ("cartpole-sensor", "reference_observation", False),
+    "sim_backend": ("halfcheetah-motor", "sim_backend", "auto"),
+    "sim_threads": ("halfcheetah-motor", "sim_threads", 0),
+}
+
+
+def migrate_legacy_fields(data: dict[str, Any]) -> dict[str, Any]:
+    """`data` with the old env-option fields moved into env_kwargs (dropped where at their default)."""
+    if not any(name in data for name in _LEGACY_ENV_FIELDS):
+        return data
+    data = dict(data)
+    kwargs = dict(_coerce_env_kwargs(data.get("env_kwargs", {})))
+    for name, (env, option, default) in _LEGACY_ENV_FIELDS.items():
+        if name in data:
+            value = data.pop(name)
+            if value != default and data.get("env", TrainConfig.env) == env:
+                kwargs.setdefault(option, value)
+    data["env_kwargs"] = kwargs
+    return data
+
+
 _HINTS = typing.get_type_hints(TrainConfig)
 
 
@@ -117,6 +173,8 @@ def field_help() -> str:
 def _type_name(tp) -> str:
     if get_origin(tp) is Literal:
         return "{" + ",".join(get_args(tp)) + "}"
+    if tp is EnvKwargs:
+        return "name=value,..."
     if get_origin(tp) is tuple:
         return "int,int,..."
     return tp.__name__
@@ -133,7 +191,39 @@ def coerce(name: str, value: Any) -> Any:
         raise ConfigError(f"invalid value {value!r} for {name} ({_type_name(tp)}): {exc}") from None
 
 
+def _env_value(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return tuple(_env_value(v) for v in value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(f"env option values must be numbers, booleans, text or lists of them, got {value!r}")
+
+
+def _coerce_env_kwargs(value: Any) -> EnvKwargs:
+    if isinstance(value, str):
+        pairs = {}
+        for item in (part for part in value.split(",") if part.strip()):
+            if "=" not in item:
+                raise ValueError(f"{item!r} is not of the form name=value")
+            name, text = (t.strip() for t in item.split("=", 1))
+            try:
+                pairs[name] = json.loads(text)
+            except json.JSONDecodeError:
+                pairs[name] = text
+        value = pairs
+    elif isinstance(value, (list, tuple)) and all(isinstance(p, (list, tuple)) and len(p) == 2 for p in value):
+        value = dict(value)
+    if not isinstance(value, dict):
+        raise TypeError("expected an object of option: value pairs, or name=value,...")
+    for name in value:
+        if not isinstance(name, str) or not name.isidentifier():
+            raise ValueError(f"env option name {name!r} is not an identifier")
+    return EnvKwargs(sorted((name, _env_value(v)) for name, v in value.items()))
+
+
 def _coerce(tp, value):
+    if tp is EnvKwargs:
+        return _coerce_env_kwargs(value)
     if get_origin(tp) is Literal:
         if value not in get_args(tp):
             raise ValueError(f"expected one of {', '.join(get_args(tp))}")
@@ -212,14 +302,19 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
 
 def validate(config: TrainConfig) -> TrainConfig:
     """Check ranges and consistency; raise ConfigError naming the first problem."""
+    from norml import envs
     from norml.algorithms import ALGORITHMS
-    from norml.envs import ENV_NAMES
 
     def need(ok: bool, message: str):
         if not ok:
             raise ConfigError(message)
 
-    need(config.env in ENV_NAMES, f"unknown env {config.env!r}; choose one of: {', '.join(ENV_NAMES)}")
+    try:
+        envs.make(config.env, **config.env_options)  # cheap: simulators load on first use
+    except envs.UnknownEnvError as exc:
+        raise ConfigError(str(exc)) from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"env {config.env!r} with env_kwargs {config.env_options}: {exc}") from None
     need(config.algo in ALGORITHMS, f"unknown algorithm {config.algo!r}; choose one of: {', '.join(ALGORITHM_NAMES)}")
     for name in (
         "iterations",
@@ -235,7 +330,6 @@ def validate(config: TrainConfig) -> TrainConfig:
     for name in ("eval_every", "checkpoint_every", "keep_checkpoints", "profile_every"):
         need(getattr(config, name) >= 0, f"{name} must be >= 0, got {getattr(config, name)}")
     need(config.eval_tasks >= 1, f"eval_tasks must be >= 1, got {config.eval_tasks}")
-    need(config.sim_threads >= 0, f"sim_threads must be >= 0 (0 = all cores), got {config.sim_threads}")
     for f in fields(config):
         v = getattr(config, f.name)
         if isinstance(v, float):

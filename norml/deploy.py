@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import norml
-from norml.config import TrainConfig, apply_overrides, validate
+from norml.config import TrainConfig
 from norml.errors import NormlError
 from norml.fsutil import write_dir_atomic
 from norml.learner import MetaLearner, TrainState
@@ -171,7 +171,7 @@ class AdaptedPolicy:
                 f"{where} has format {meta.get('format_version')!r}; this norml reads format {POLICY_FORMAT_VERSION}"
             )
         try:
-            config = validate(apply_overrides(TrainConfig(), meta["config"]))
+            config = TrainConfig.from_dict(meta["config"])
         except (KeyError, TypeError, ValueError) as exc:
             raise DeployError(f"{where}: its config is not valid ({exc})") from None
         try:

@@ -32,7 +32,7 @@ class Experiment:
 _KEEP_ALL = {"keep_checkpoints": 0, "checkpoint_every": 100}  # A_psi at several training iterations
 # The reference's cartpole observation: with gym >= 0.10 its range normalization overflowed and
 # the policy saw the velocities as constant -1 (shared/reference: which one the paper used is unknown).
-_REFERENCE_OBSERVATION = {"cartpole_reference_observation": True}
+_REFERENCE_OBSERVATION = {"env_kwargs": {"reference_observation": True}}
 
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e

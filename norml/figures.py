@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from norml.algorithms import ALGORITHMS
-from norml.config import ConfigError, TrainConfig, apply_overrides, validate
+from norml.config import ConfigError, TrainConfig
 from norml.errors import NormlError
 from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
 from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
@@ -109,7 +109,7 @@ def load_run(path: str | Path) -> Run:
     if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
         raise FiguresError(f'run {str(path)!r}: config.json has no "config" object')
     try:
-        config = validate(apply_overrides(TrainConfig(), meta["config"]))
+        config = TrainConfig.from_dict(meta["config"])
     except (ConfigError, ValueError) as exc:
         raise FiguresError(f"run {str(path)!r}: config.json holds an invalid config ({exc})") from None
     metrics_path = path / "metrics.jsonl"

@@ -1,23 +1,17 @@
 """Presets: the authors' hyperparameters per (env, algorithm), from their released configs.
 
-`resolve_config` builds the config a run uses: defaults, then the env's batch settings, then
-the (env, algo) preset, then a config file, then command-line overrides; then validation.
+`resolve_config` builds the config a run uses: the field defaults, then the env's registered
+defaults (its horizon, discount and batch sizes), then the (env, algo) preset where one exists
+(else ALGORITHM_DEFAULTS), then a config file, then command-line overrides; then validation.
+Any registered env trains without a preset.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from norml.config import ConfigError, TrainConfig, apply_overrides, validate
-
-# Batch sizes, horizons and discounts of the reference.
-ENV_DEFAULTS: dict[str, dict[str, Any]] = {
-    "point-shaped": dict(num_tasks=10, rollouts_per_task=25, horizon=10, discount=0.9),
-    "point-sparse": dict(num_tasks=10, rollouts_per_task=25, horizon=100, discount=0.9),
-    "cartpole-sensor": dict(num_tasks=10, rollouts_per_task=25, horizon=500, discount=0.97),
-    # the cheetah has two tasks: evaluate both, each with K = 50 rollouts
-    "halfcheetah-motor": dict(num_tasks=4, rollouts_per_task=50, horizon=1000, discount=0.99, eval_tasks=2),
-}
+from norml import envs
+from norml.config import ConfigError, TrainConfig, apply_overrides, coerce, validate
 
 
 def _inner(lr: float, kind: str, **rest) -> dict[str, Any]:
@@ -82,6 +76,10 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 }
 
 
+# Without a preset: the field defaults, except where an algorithm needs otherwise (DR takes no
+# inner step). These are starting points to sweep from (`norml sweep`), not tuned values.
+ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"dr": _DR}
+
 # `--network` overlays on any preset: the paper's networks (section 5: 2 x 50 tanh policy with
 # one log-std per action dim, 2 x 50 ReLU A_psi) or the reference code's.
 _REFERENCE_POINT_NETWORKS = dict(
@@ -91,17 +89,16 @@ _REFERENCE_POINT_NETWORKS = dict(
     advantage_activation="tanh",
     shared_log_std=True,
 )
+_PAPER_NETWORKS = dict(
+    policy_hidden=(50, 50),
+    policy_activation="tanh",
+    advantage_hidden=(50, 50),
+    advantage_activation="relu",
+    shared_log_std=False,
+)
+# network name -> env -> overlay; the paper's networks fit any env ("*")
 NETWORKS: dict[str, dict[str, dict[str, Any]]] = {
-    "paper": {
-        env: dict(
-            policy_hidden=(50, 50),
-            policy_activation="tanh",
-            advantage_hidden=(50, 50),
-            advantage_activation="relu",
-            shared_log_std=False,
-        )
-        for env in ENV_DEFAULTS
-    },
+    "paper": {"*": _PAPER_NETWORKS},
     "reference": {
         "point-shaped": _REFERENCE_POINT_NETWORKS,
         "point-sparse": _REFERENCE_POINT_NETWORKS,
@@ -128,24 +125,43 @@ def resolve_config(
     overrides: dict[str, Any] | None = None,
     network: str | None = None,
 ) -> TrainConfig:
-    """The fully resolved, validated config for training `algo` on `env`.
+    """The fully resolved, validated config for training `algo` on `env` (any registered env).
 
     `network` ("paper" or "reference") overlays the paper's or the reference code's network
     sizes on the preset, before the config file and the overrides.
     """
     if network is not None and network not in NETWORKS:
         raise ConfigError(f"unknown network {network!r}; choose one of: {', '.join(NETWORKS)}")
-    config = TrainConfig(env=env, algo=algo)
-    # unknown env or algorithm names fail first, with their own message (with the preset
-    # applied: a bare dr config would break dr's own alpha = 0 rule)
-    validate(config.replace(**PRESETS.get((env, algo), {})))
-    if (env, algo) not in PRESETS:
-        raise ConfigError(f"no preset for env {env!r} with algo {algo!r}; presets: {', '.join(preset_names())}")
     for source in (file_fields or {}, overrides or {}):
         for key in ("env", "algo"):
-            if key in source and source[key] != getattr(config, key):
-                raise ConfigError(f"{key} {source[key]!r} conflicts with the run's {key} {getattr(config, key)!r}")
-    overlay = NETWORKS[network][env] if network else {}
-    for source in (ENV_DEFAULTS[env], PRESETS[(env, algo)], overlay, file_fields or {}, overrides or {}):
+            if key in source and source[key] != (env if key == "env" else algo):
+                raise ConfigError(
+                    f"{key} {source[key]!r} conflicts with the run's {key} {env if key == 'env' else algo!r}"
+                )
+    preset = PRESETS.get((env, algo), ALGORITHM_DEFAULTS.get(algo, {}))
+    # unknown env or algorithm names fail first, with their own message (with the preset
+    # applied: a bare dr config would break dr's own alpha = 0 rule)
+    env_kwargs = {}
+    for source in (file_fields or {}, overrides or {}):
+        if "env_kwargs" in source:
+            env_kwargs = coerce("env_kwargs", source["env_kwargs"]).as_dict()
+    validate(TrainConfig(env=env, algo=algo, env_kwargs=coerce("env_kwargs", env_kwargs)).replace(**preset))
+    config = TrainConfig(env=env, algo=algo)
+    overlay: dict[str, Any] = {}
+    if network is not None:
+        overlays = NETWORKS[network]
+        if env not in overlays and "*" not in overlays:
+            raise ConfigError(f"no {network!r} networks for env {env!r}; they exist for: {', '.join(overlays)}")
+        overlay = overlays.get(env, overlays.get("*", {}))
+    try:
+        defaults = envs.env_defaults(env, **env_kwargs)
+    except envs.UnknownEnvError as exc:
+        raise ConfigError(str(exc)) from None
+    for source in (defaults, preset, overlay, file_fields or {}, overrides or {}):
         config = apply_overrides(config, source)
     return validate(config)
+
+
+def env_batch_defaults(env: str) -> dict[str, Any]:
+    """The registered env's TrainConfig defaults (horizon, discount, batch sizes), for display."""
+    return envs.env_defaults(env)

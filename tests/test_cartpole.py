@@ -15,9 +15,10 @@ from norml.envs.cartpole import (
     THETA_DOT_SCALE,
     THETA_LIMIT,
     X_DOT_SCALE,
-    CartpoleSensorEnv,
+    CartpoleEnv,
     CartpoleState,
     CartpoleTask,
+    cartpole_sensor_env,
     dynamics,
     failed,
 )
@@ -48,7 +49,7 @@ def gym_cartpole():
 
 @pytest.fixture(scope="module")
 def env():
-    return CartpoleSensorEnv()
+    return cartpole_sensor_env()
 
 
 def one_task(bias_deg: float) -> CartpoleTask:
@@ -175,28 +176,32 @@ def test_tasks(env):
 def test_normalized_observation():
     obs = jnp.array([[1.2, -1.0, 6.0 * DEG, 1.5]])
     np.testing.assert_allclose(
-        np.asarray(CartpoleSensorEnv().normalize_observation(obs)),
+        np.asarray(cartpole_sensor_env().normalize_observation(obs)),
         [[0.5, -1.0 / X_DOT_SCALE, 0.5, 1.5 / THETA_DOT_SCALE]],
         rtol=1e-6,
     )
-    reference = CartpoleSensorEnv(reference_observation=True).normalize_observation(obs)
+    reference = cartpole_sensor_env(reference_observation=True).normalize_observation(obs)
     np.testing.assert_allclose(np.asarray(reference), [[0.25, -1.0, 0.25, -1.0]], rtol=1e-6)
 
 
 def test_registry_and_hashing():
     default = envs.make("cartpole-sensor")
-    assert isinstance(default, CartpoleSensorEnv) and not default.reference_observation
+    assert isinstance(default.robot, CartpoleEnv) and not default.robot.reference_observation
     assert default.horizon == 500 and default.discount == 0.97
     assert (default.observation_size, default.action_size) == (4, 1)
-    ref = envs.make("cartpole-sensor", TrainConfig(env="cartpole-sensor", cartpole_reference_observation=True))
-    assert ref.reference_observation
-    assert envs.make("cartpole-sensor", TrainConfig(env="cartpole-sensor")) == default
-    assert hash(CartpoleSensorEnv()) == hash(default) and ref != default
-    assert "cartpole-sensor" in envs.ENV_NAMES
+    ref = envs.make("cartpole-sensor", reference_observation=True)
+    assert ref.robot.reference_observation
+    assert envs.make("cartpole-sensor", reference_observation=False) == default
+    assert hash(cartpole_sensor_env()) == hash(default) and ref != default
+    assert "cartpole-sensor" in envs.names()
+    # a run's config carries the option in env_kwargs; old runs' field still loads as it
+    old = TrainConfig.from_dict({"env": "cartpole-sensor", "cartpole_reference_observation": True})
+    assert old.env_options == {"reference_observation": True}
+    assert envs.make(old.env, **old.env_options) == ref
 
 
 def test_rollout_records_true_state():
-    env = CartpoleSensorEnv()
+    env = cartpole_sensor_env()
     policy = GaussianPolicy(4, 1, log_std_init=0.0)
     params = policy.init(jax.random.key(0))
     task = one_task(10.0)

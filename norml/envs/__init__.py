@@ -1,57 +1,128 @@
-"""Environments: a registry of task families behind one functional interface."""
+"""Environments: a registry of task families behind one functional interface.
+
+`make(name, **env_kwargs)` builds a registered env; `register(name, factory, ...)` adds one (see
+`norml.envs.registry`), and `--env MODULE:NAME` or an installed `norml.envs` entry point adds one
+from outside the package. A family is usually a robot under a dynamics perturbation
+(`norml.envs.perturbations`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+import functools
 
 from norml.envs.base import Env, EnvState, StepResult, Task
-from norml.envs.cartpole import CartpoleSensorEnv, CartpoleTask
-from norml.envs.point import PointEnv, PointTask
+from norml.envs.cartpole import CartpoleEnv, CartpoleTask, cartpole_sensor_env
+from norml.envs.perturbations import (
+    ActionLinearMap,
+    ActionRotation,
+    ActuatorGain,
+    ActuatorPermutation,
+    Compose,
+    ObservationBias,
+    Perturbation,
+    PerturbedEnv,
+    perturb,
+)
+from norml.envs.point import PointMassEnv, PointTask, point_env
+from norml.envs.registry import (
+    FIGURE_KINDS,
+    EnvSpec,
+    GymnasiumSpec,
+    env_defaults,
+    make,
+    names,
+    register,
+    spec,
+)
 from norml.errors import UnknownEnvError
 
-if TYPE_CHECKING:
-    from norml.config import TrainConfig
 
-# name -> factory(config or None); a factory reads the env-specific fields of the config
-# (simulator backend, observation options) and imports heavy simulators lazily.
-_REGISTRY: dict[str, Callable[[TrainConfig | None], Env]] = {
-    "point-shaped": lambda config: PointEnv(sparse=False),
-    "point-sparse": lambda config: PointEnv(sparse=True),
-    "cartpole-sensor": lambda config: CartpoleSensorEnv(
-        reference_observation=config is not None and config.cartpole_reference_observation
-    ),
-    "halfcheetah-motor": lambda config: _halfcheetah(config),
-}
-
-
-def _halfcheetah(config):
+def _halfcheetah(sim_backend: str = "auto", sim_threads: int = 0) -> Env:
     from norml.envs.halfcheetah import make as make_halfcheetah  # MuJoCo itself loads on first step
 
-    return make_halfcheetah(config)
+    return make_halfcheetah(sim_backend, sim_threads)
 
 
-ENV_NAMES: tuple[str, ...] = tuple(_REGISTRY)
+_POINT_FIGURES = ("point-trajectories", "point-advantage")
+# The built-in families, with the reference's batch sizes (horizons and discounts are the envs' own).
+for _sparse in (False, True):
+    register(
+        "point-sparse" if _sparse else "point-shaped",
+        functools.partial(point_env, sparse=_sparse),
+        defaults=dict(num_tasks=10, rollouts_per_task=25),
+        gymnasium=GymnasiumSpec(
+            "norml/MovePoint-v0",
+            "norml.envs.gymnasium_envs:MovePointEnv",
+            {"sparse": _sparse},
+            "rotation",
+            "action rotation in radians",
+        ),
+        figures=_POINT_FIGURES,
+        description=f"point agent, rotated actions, {'sparse' if _sparse else 'shaped'} reward (paper section 6)",
+    )
+register(
+    "cartpole-sensor",
+    cartpole_sensor_env,
+    defaults=dict(num_tasks=10, rollouts_per_task=25),
+    gymnasium=GymnasiumSpec(
+        "norml/CartpoleSensorBias-v0",
+        "norml.envs.gymnasium_envs:CartpoleSensorBiasEnv",
+        {},
+        "bias",
+        "pole-angle sensor bias in radians",
+    ),
+    description="cartpole with a biased pole-angle sensor (paper section 7.1)",
+)
+register(
+    "halfcheetah-motor",
+    _halfcheetah,
+    # the cheetah has two tasks: evaluate both, each with K = 50 rollouts
+    defaults=dict(num_tasks=4, rollouts_per_task=50, eval_tasks=2),
+    gymnasium=GymnasiumSpec(
+        "norml/HalfCheetahMotor-v0",
+        "norml.envs.gymnasium_cheetah:HalfCheetahMotorEnv",
+        {},
+        "swap",
+        "1 = thigh motors swapped, 0 = not",
+    ),
+    figures=("pitch",),
+    description="half cheetah with swapped hips (paper section 7.2)",
+)
 
 
-def make(name: str, config: TrainConfig | None = None) -> Env:
-    """Build the environment registered under `name` (options from `config` where given)."""
-    try:
-        factory = _REGISTRY[name]
-    except KeyError:
-        raise UnknownEnvError(f"unknown env {name!r}; choose one of: {', '.join(ENV_NAMES)}") from None
-    return factory(config)
+def __getattr__(name: str):
+    if name == "ENV_NAMES":  # the registered names now; kept for old callers, use names()
+        return names()
+    raise AttributeError(f"module 'norml.envs' has no attribute {name!r}")
 
 
 __all__ = [
+    "FIGURE_KINDS",
+    "ActionLinearMap",
+    "ActionRotation",
+    "ActuatorGain",
+    "ActuatorPermutation",
+    "CartpoleEnv",
+    "CartpoleTask",
+    "Compose",
     "Env",
+    "EnvSpec",
     "EnvState",
+    "GymnasiumSpec",
+    "ObservationBias",
+    "Perturbation",
+    "PerturbedEnv",
+    "PointMassEnv",
+    "PointTask",
     "StepResult",
     "Task",
-    "PointEnv",
-    "PointTask",
-    "CartpoleSensorEnv",
-    "CartpoleTask",
-    "ENV_NAMES",
+    "UnknownEnvError",
+    "cartpole_sensor_env",
+    "env_defaults",
     "make",
+    "names",
+    "perturb",
+    "point_env",
+    "register",
+    "spec",
 ]

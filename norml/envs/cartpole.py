@@ -5,17 +5,21 @@ driven by a continuous force of 10 * clip(a, -1, 1) N. The task is an unknown bi
 the pole-angle reading only: the dynamics, the termination and the reward see the true angle.
 Termination: |x| >= 2.4 m or |theta| >= 12 degrees; reward 1 per step while alive, 0 on the
 failing step; H = 500 (so the best return is 500), discount 0.97.
+
+The family is the robot `CartpoleEnv` under the perturbation `ObservationBias` of the angle.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from norml.envs.base import Env, StepResult, clip_action
+from norml.envs.perturbations import BiasParams, ObservationBias, PerturbedEnv, perturb
 
 GRAVITY = 9.8
 CART_MASS = 1.0
@@ -36,8 +40,8 @@ X_DOT_SCALE = 2.0
 THETA_DOT_SCALE = 3.0
 
 
-class CartpoleTask(NamedTuple):
-    bias: jax.Array  # radians, added to the observed pole angle
+CartpoleTask = BiasParams  # the task: the bias (radians) added to the observed pole angle
+ANGLE = 2  # the pole angle's index in the observation
 
 
 class CartpoleState(NamedTuple):
@@ -60,48 +64,45 @@ def failed(physics: jax.Array) -> jax.Array:
     return (jnp.abs(physics[0]) >= X_LIMIT) | (jnp.abs(physics[2]) >= THETA_LIMIT)
 
 
-class CartpoleSensorEnv(Env):
-    name = "cartpole-sensor"
+@dataclass(frozen=True)
+class CartpoleEnv(Env):
+    """gym's CartPole with a continuous force; observes its true state. Task-free (`task` is ignored).
+
+    `reference_observation` reproduces the reference's network input (velocities read as -1).
+    """
+
+    reference_observation: bool = False
+    name = "cartpole"
     observation_size = 4
     action_size = 1
     horizon = 500
     discount = 0.97
 
-    def __init__(self, reference_observation: bool = False):
-        self.reference_observation = bool(reference_observation)
-
-    def __hash__(self) -> int:
-        return hash((type(self), self.reference_observation))
-
-    def __eq__(self, other) -> bool:
-        return type(other) is type(self) and other.reference_observation == self.reference_observation
-
     def sample_tasks(self, key, num_tasks):
-        return CartpoleTask(jax.random.uniform(key, (num_tasks,), minval=-MAX_BIAS, maxval=MAX_BIAS))
+        del key
+        return jnp.zeros((num_tasks, 0))
 
     def heldout_tasks(self, num_tasks):
-        return self.sample_tasks(jax.random.key(HELDOUT_SEED), num_tasks)
-
-    def observe(self, physics: jax.Array, task: CartpoleTask) -> jax.Array:
-        """The sensor reading: the physical state with the biased angle."""
-        return physics.at[2].add(task.bias)
+        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
+        del task
         physics = jax.random.uniform(key, (4,), minval=-RESET_RANGE, maxval=RESET_RANGE)
-        return CartpoleState(physics), self.observe(physics, task)
+        return CartpoleState(physics), physics
 
-    def reset_to(self, physics: jax.typing.ArrayLike, task: CartpoleTask) -> tuple[CartpoleState, jax.Array]:
+    def reset_to(self, physics: jax.typing.ArrayLike) -> tuple[CartpoleState, jax.Array]:
         """An episode from an exact initial state (x, x_dot, theta, theta_dot)."""
         physics = jnp.asarray(physics, jnp.result_type(float))
-        return CartpoleState(physics), self.observe(physics, task)
+        return CartpoleState(physics), physics
 
     def step(self, state, action, task):
+        del task
         force = FORCE_MAG * clip_action(jnp.reshape(action, (-1,))[0])
         physics = dynamics(state.physics, force)
         terminated = failed(physics)
         reward = jnp.where(terminated, 0.0, 1.0).astype(physics.dtype)
         info = {"x": physics[0], "theta": physics[2]}
-        return StepResult(CartpoleState(physics), self.observe(physics, task), reward, terminated, info)
+        return StepResult(CartpoleState(physics), physics, reward, terminated, info)
 
     def normalize_observation(self, observation):
         x, x_dot, angle, theta_dot = (observation[..., i] for i in range(4))
@@ -113,3 +114,9 @@ class CartpoleSensorEnv(Env):
         # positions over their failure limits: the biased angle reads up to ~1.8 only near failing
         # under the largest bias; the reference's 24 degrees would halve the resolution near upright
         return jnp.stack([x / X_LIMIT, x_dot / X_DOT_SCALE, angle / THETA_LIMIT, theta_dot / THETA_DOT_SCALE], axis=-1)
+
+
+def cartpole_sensor_env(reference_observation: bool = False) -> PerturbedEnv:
+    """`cartpole-sensor`: the cartpole whose pole-angle sensor reads off by U(-10, 10) degrees."""
+    robot = CartpoleEnv(reference_observation=bool(reference_observation))
+    return perturb(robot, ObservationBias(ANGLE, MAX_BIAS), "cartpole-sensor", HELDOUT_SEED)

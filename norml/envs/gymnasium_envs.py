@@ -19,8 +19,9 @@ import numpy as np
 from gymnasium import spaces
 
 from norml.envs.base import Env
-from norml.envs.cartpole import THETA_LIMIT, X_LIMIT, CartpoleSensorEnv, CartpoleTask
-from norml.envs.point import BOUND, GOAL, PointEnv, PointState, PointTask
+from norml.envs.cartpole import THETA_LIMIT, X_LIMIT, CartpoleTask, cartpole_sensor_env
+from norml.envs.perturbations import PerturbedEnv
+from norml.envs.point import BOUND, GOAL, PointState, PointTask, point_env
 
 
 @functools.cache
@@ -94,7 +95,7 @@ class MovePointEnv(_JaxTaskEnv):
     def __init__(self, rotation: float = 0.0, sparse: bool = False, render_mode: str | None = None):
         self.rotation = float(rotation)
         self.sparse = bool(sparse)
-        super().__init__(PointEnv(sparse=self.sparse), PointTask(jnp.float32(self.rotation)), render_mode)
+        super().__init__(point_env(sparse=self.sparse), PointTask(jnp.float32(self.rotation)), render_mode)
         self.observation_space = spaces.Box(-BOUND, BOUND, (2,), np.float32)
 
     def _reset_to(self, value):
@@ -113,11 +114,11 @@ class MovePointEnv(_JaxTaskEnv):
 class CartpoleSensorBiasEnv(_JaxTaskEnv):
     """The cartpole whose pole-angle reading is off by `bias` radians; force 10 * clip(a) N."""
 
-    _env: CartpoleSensorEnv
+    _env: PerturbedEnv
 
     def __init__(self, bias: float = 0.0, render_mode: str | None = None):
         self.bias = float(bias)
-        super().__init__(CartpoleSensorEnv(), CartpoleTask(jnp.float32(self.bias)), render_mode)
+        super().__init__(cartpole_sensor_env(), CartpoleTask(jnp.float32(self.bias)), render_mode)
         # gym's CartPole bounds (twice the termination limits), the angle's widened by the bias
         high = np.array([2 * X_LIMIT, np.inf, 2 * THETA_LIMIT + abs(self.bias), np.inf], np.float32)
         self.observation_space = spaces.Box(-high, high, (4,), np.float32)
@@ -126,7 +127,8 @@ class CartpoleSensorBiasEnv(_JaxTaskEnv):
         physics = np.asarray(value, np.float32)
         if physics.shape != (4,) or not np.all(np.isfinite(physics)):
             raise ValueError(f"options['state'] must be finite (x, x_dot, theta, theta_dot), got {value!r}")
-        return self._env.reset_to(physics, self._task)
+        state, observation = self._env.robot.reset_to(physics)  # type: ignore[attr-defined]
+        return state, self._env.perturbation.observation(observation, self._task)
 
     def _info(self, state):
         x, x_dot, theta, theta_dot = (float(v) for v in np.asarray(state.physics))

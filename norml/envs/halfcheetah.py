@@ -374,11 +374,9 @@ def observation(qpos, qvel):
     return xp.concatenate([qpos[..., 2:], qvel[..., 2:]], axis=-1)
 
 
-def make(config=None) -> HalfCheetahMotorEnv:
-    """The registry's factory: backend and threads from the config."""
-    if config is None:
-        return HalfCheetahMotorEnv()
-    return HalfCheetahMotorEnv(config.sim_backend, config.sim_threads)
+def make(sim_backend: str = "auto", sim_threads: int = 0) -> HalfCheetahMotorEnv:
+    """The registry's factory (env_kwargs sim_backend and sim_threads)."""
+    return HalfCheetahMotorEnv(sim_backend, sim_threads)
 
 
 # ---------------------------------------------------------------------------- benchmark helper

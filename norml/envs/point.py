@@ -5,25 +5,28 @@ rotated by the task's unknown angle phi before it moves the agent; positions sta
 `point-shaped`: reward -||p' - goal||, H = 10, no early end.
 `point-sparse`: reward -1 on every step (the reaching step too), the episode ends once
 ||p' - goal|| < 0.1, H = 100.
+
+The family is the robot `PointMassEnv` under the perturbation `ActionRotation`: the rotated
+displacement (components up to sqrt(2)) moves the mass unclipped, as in the paper.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from norml.envs.base import Env, StepResult, clip_action
+from norml.envs.base import Env, StepResult
+from norml.envs.perturbations import ActionRotation, PerturbedEnv, RotationParams, perturb
 
 GOAL = (1.0, 0.0)
 BOUND = 2.0
 SPARSE_GOAL_RADIUS = 0.1
 HELDOUT_SEED = 20190513  # fixed: held-out tasks never depend on a run's seed
 
-
-class PointTask(NamedTuple):
-    rotation: jax.Array  # radians
+PointTask = RotationParams  # the task: the action rotation in radians
 
 
 class PointState(NamedTuple):
@@ -31,31 +34,37 @@ class PointState(NamedTuple):
 
 
 def rotate(vector: jax.Array, angle: jax.Array) -> jax.Array:
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * vector[0] - s * vector[1], s * vector[0] + c * vector[1]])
+    return ActionRotation().action(vector, RotationParams(angle))
 
 
-class PointEnv(Env):
+@dataclass(frozen=True)
+class PointMassEnv(Env):
+    """A point mass moved by its action, a displacement clipped to [-action_bound, action_bound]^2.
+
+    `action_bound=None` takes the displacement as given (under a perturbation that already
+    bounds it). Task-free: `task` is ignored.
+    """
+
+    sparse: bool = False
+    action_bound: float | None = 1.0
     observation_size = 2
     action_size = 2
     discount = 0.9
 
-    def __init__(self, sparse: bool):
-        self.sparse = bool(sparse)
-        self.name = "point-sparse" if self.sparse else "point-shaped"
-        self.horizon = 100 if self.sparse else 10
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return "point-mass-sparse" if self.sparse else "point-mass-shaped"
 
-    def __hash__(self) -> int:
-        return hash((type(self), self.sparse))
-
-    def __eq__(self, other) -> bool:
-        return type(other) is type(self) and other.sparse == self.sparse
+    @property
+    def horizon(self) -> int:  # type: ignore[override]
+        return 100 if self.sparse else 10
 
     def sample_tasks(self, key, num_tasks):
-        return PointTask(jax.random.uniform(key, (num_tasks,), minval=0.0, maxval=2 * jnp.pi))
+        del key
+        return jnp.zeros((num_tasks, 0))
 
     def heldout_tasks(self, num_tasks):
-        return self.sample_tasks(jax.random.key(HELDOUT_SEED), num_tasks)
+        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         del key, task  # the start is deterministic
@@ -63,7 +72,8 @@ class PointEnv(Env):
         return PointState(position), position
 
     def step(self, state, action, task):
-        move = rotate(clip_action(action), task.rotation)
+        del task
+        move = action if self.action_bound is None else jnp.clip(action, -self.action_bound, self.action_bound)
         position = jnp.clip(state.position + move, -BOUND, BOUND)
         distance = jnp.linalg.norm(position - jnp.asarray(GOAL, position.dtype))
         if self.sparse:
@@ -76,3 +86,9 @@ class PointEnv(Env):
 
     def normalize_observation(self, observation):
         return observation / BOUND
+
+
+def point_env(sparse: bool) -> PerturbedEnv:
+    """`point-sparse` or `point-shaped`: the point mass with actions rotated by U(0, 2 pi)."""
+    robot = PointMassEnv(sparse=bool(sparse), action_bound=None)
+    return perturb(robot, ActionRotation(), "point-sparse" if sparse else "point-shaped", HELDOUT_SEED)

@@ -83,8 +83,9 @@ class MetaLearner:
     advantage_net: AdvantageNetwork | None
 
     @classmethod
-    def from_config(cls, config: TrainConfig) -> MetaLearner:
-        env = envs.make(config.env, config)
+    def from_config(cls, config: TrainConfig, env: Env | None = None) -> MetaLearner:
+        """The learner of `config`, on `env` if given (else the registered `config.env`)."""
+        env = env if env is not None else envs.make(config.env, **config.env_options)
         algorithm = get_algorithm(config.algo)
         policy = GaussianPolicy(
             env.observation_size,

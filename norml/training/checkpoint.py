@@ -25,7 +25,7 @@ import jax
 import numpy as np
 
 import norml
-from norml.config import TrainConfig, apply_overrides, validate
+from norml.config import TrainConfig
 from norml.errors import NormlError
 from norml.fsutil import write_bytes_atomic, write_bytes_synced, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
@@ -163,7 +163,7 @@ def read_meta(checkpoint: Path) -> dict[str, Any]:
 
 def config_of(meta: dict[str, Any]) -> TrainConfig:
     try:
-        return validate(apply_overrides(TrainConfig(), meta["config"]))
+        return TrainConfig.from_dict(meta["config"])
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"checkpoint config is not valid: {exc}") from None
 

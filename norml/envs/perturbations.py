@@ -1,0 +1,281 @@
+"""Dynamics perturbations as composable task transforms over any functional env.
+
+A task family = a robot (an `Env` whose own task is unused) + a `Perturbation`, whose params
+pytree is the task. `perturb(robot, perturbation)` returns the family as an ordinary `Env`:
+
+    family = perturb(PointMassEnv(sparse=False, action_bound=None), ActionRotation())
+
+The paper's task families are all instances of these: the point's rotated actions
+(ActionRotation), the cheetah's swapped hips (ActuatorPermutation) and the cartpole's biased
+angle sensor (ObservationBias). Each perturbation acts where a real one would:
+
+* on actions: on the command the policy sends, after clipping to the policy's box [-1, 1]^d,
+  before the robot (whose own actuator limits, if any, then apply);
+* on observations: on what the sensors report, after the robot's physics (reward and
+  termination see the true state).
+
+`Compose((p1, p2, ...))` applies several, actions and observations in order; its task is the
+tuple of their params, each drawn from its own `fold_in(key, i)`.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from norml.envs.base import Env, StepResult, clip_action
+
+Array = jax.Array
+
+
+class Perturbation(abc.ABC):
+    """One family of dynamics changes. Subclasses are frozen dataclasses (hashable, comparable)."""
+
+    @abc.abstractmethod
+    def sample(self, key: Array, num_tasks: int) -> Any:
+        """Params of `num_tasks` tasks: a pytree with a leading task axis."""
+
+    def heldout(self, key: Array, num_tasks: int) -> Any:
+        """The fixed evaluation tasks, from the family's own fixed key (default: `sample`)."""
+        return self.sample(key, num_tasks)
+
+    def action(self, action: Array, params: Any) -> Array:
+        """The command the robot receives for the (clipped) policy action [action_size]."""
+        return action
+
+    def observation(self, observation: Array, params: Any) -> Array:
+        """What the sensors report for the true observation [observation_size]."""
+        return observation
+
+    @property
+    def changes_actions(self) -> bool:
+        return type(self).action is not Perturbation.action
+
+
+# ---------------------------------------------------------------------------- action maps
+class RotationParams(NamedTuple):
+    rotation: Array  # radians
+
+
+@dataclass(frozen=True)
+class ActionRotation(Perturbation):
+    """Rotate the action's dims (i, j) by an unknown angle drawn from U(low, high)."""
+
+    dims: tuple[int, int] = (0, 1)
+    low: float = 0.0
+    high: float = 2 * math.pi
+
+    def sample(self, key, num_tasks):
+        return RotationParams(jax.random.uniform(key, (num_tasks,), minval=self.low, maxval=self.high))
+
+    def action(self, action, params):
+        i, j = self.dims
+        c, s = jnp.cos(params.rotation), jnp.sin(params.rotation)
+        if action.shape[-1] == 2 and (i, j) == (0, 1):
+            return jnp.stack([c * action[0] - s * action[1], s * action[0] + c * action[1]])
+        ai, aj = action[..., i], action[..., j]
+        return action.at[..., i].set(c * ai - s * aj).at[..., j].set(s * ai + c * aj)
+
+
+class LinearMapParams(NamedTuple):
+    matrix: Array  # [action_size, action_size]: command = matrix @ action
+
+
+@dataclass(frozen=True)
+class ActionLinearMap(Perturbation):
+    """command = M a, M = I + scale * N(0, 1) per entry: an unknown mixing of the actuators."""
+
+    action_size: int
+    scale: float = 0.3
+
+    def sample(self, key, num_tasks):
+        noise = jax.random.normal(key, (num_tasks, self.action_size, self.action_size))
+        return LinearMapParams(jnp.eye(self.action_size) + self.scale * noise)
+
+    def action(self, action, params):
+        return params.matrix @ action
+
+
+class PermutationParams(NamedTuple):
+    swap: Array  # 1.0 where the task exchanges the pairs' actuators, 0.0 where not
+
+
+@dataclass(frozen=True)
+class ActuatorPermutation(Perturbation):
+    """Exchange the actuators of each pair in `pairs` (wired the wrong way round) in some tasks.
+
+    Training tasks are half swapped, half normal, in an order shuffled by the key (an odd one
+    out is swapped with probability 1/2); held-out tasks alternate normal, swapped, ...
+    """
+
+    pairs: tuple[tuple[int, int], ...] = ((0, 3),)
+
+    def sample(self, key, num_tasks):
+        order_key, odd_key = jax.random.split(key)
+        half = num_tasks // 2
+        swap = jnp.concatenate([jnp.ones(half), jnp.zeros(half)])
+        if num_tasks % 2:
+            swap = jnp.concatenate([swap, jax.random.bernoulli(odd_key, 0.5, (1,)).astype(jnp.float32)])
+        return PermutationParams(jax.random.permutation(order_key, swap))
+
+    def heldout(self, key, num_tasks):
+        del key  # there are only two tasks
+        return PermutationParams((jnp.arange(num_tasks) % 2).astype(jnp.float32))
+
+    def permutation(self, size: int) -> np.ndarray:
+        order = np.arange(size)
+        for i, j in self.pairs:
+            order[i], order[j] = order[j], order[i]
+        return order
+
+    def action(self, action, params):
+        xp = jnp if isinstance(action, jax.Array) else np
+        swapped = action[..., self.permutation(action.shape[-1])]
+        return xp.where(xp.asarray(params.swap, bool)[..., None], swapped, action)
+
+
+class GainParams(NamedTuple):
+    gain: Array  # [action_size]: command_k = gain_k * a_k
+
+
+@dataclass(frozen=True)
+class ActuatorGain(Perturbation):
+    """Each actuator's gain from U(low, high), its sign flipped with probability `flip`."""
+
+    action_size: int
+    low: float = 0.5
+    high: float = 1.5
+    flip: float = 0.0
+
+    def sample(self, key, num_tasks):
+        gain_key, sign_key = jax.random.split(key)
+        gain = jax.random.uniform(gain_key, (num_tasks, self.action_size), minval=self.low, maxval=self.high)
+        flipped = jax.random.bernoulli(sign_key, self.flip, (num_tasks, self.action_size))
+        return GainParams(jnp.where(flipped, -gain, gain))
+
+    def action(self, action, params):
+        return params.gain * action
+
+
+# ---------------------------------------------------------------------------- sensors
+class BiasParams(NamedTuple):
+    bias: Array  # added to the reading of observation entry `index`
+
+
+@dataclass(frozen=True)
+class ObservationBias(Perturbation):
+    """A sensor (observation entry `index`) reads off by an unknown bias from U(-max_bias, max_bias)."""
+
+    index: int
+    max_bias: float
+
+    def sample(self, key, num_tasks):
+        return BiasParams(jax.random.uniform(key, (num_tasks,), minval=-self.max_bias, maxval=self.max_bias))
+
+    def observation(self, observation, params):
+        return observation.at[..., self.index].add(params.bias)
+
+
+# ---------------------------------------------------------------------------- composition
+@dataclass(frozen=True)
+class Compose(Perturbation):
+    """Several perturbations at once; the task is the tuple of their params."""
+
+    parts: tuple[Perturbation, ...]
+
+    def sample(self, key, num_tasks):
+        return tuple(p.sample(jax.random.fold_in(key, i), num_tasks) for i, p in enumerate(self.parts))
+
+    def heldout(self, key, num_tasks):
+        return tuple(p.heldout(jax.random.fold_in(key, i), num_tasks) for i, p in enumerate(self.parts))
+
+    def action(self, action, params):
+        for part, part_params in zip(self.parts, params, strict=True):
+            action = part.action(action, part_params)
+        return action
+
+    def observation(self, observation, params):
+        for part, part_params in zip(self.parts, params, strict=True):
+            observation = part.observation(observation, part_params)
+        return observation
+
+    @property
+    def changes_actions(self) -> bool:
+        return any(p.changes_actions for p in self.parts)
+
+
+# ---------------------------------------------------------------------------- the family
+@dataclass(frozen=True, eq=True)
+class PerturbedEnv(Env):
+    """`robot` under `perturbation`: the task is the perturbation's params.
+
+    The robot's step and reset get `task=None`. Held-out tasks come from `heldout_seed`, so they
+    never depend on a run's seed. `robot.info` keys pass through unchanged (the true state).
+    """
+
+    robot: Env
+    perturbation: Perturbation
+    name: str
+    heldout_seed: int = 0
+
+    @property
+    def observation_size(self) -> int:  # type: ignore[override]
+        return self.robot.observation_size
+
+    @property
+    def action_size(self) -> int:  # type: ignore[override]
+        return self.robot.action_size
+
+    @property
+    def horizon(self) -> int:  # type: ignore[override]
+        return self.robot.horizon
+
+    @property
+    def discount(self) -> float:  # type: ignore[override]
+        return self.robot.discount
+
+    def sample_tasks(self, key, num_tasks):
+        return self.perturbation.sample(key, num_tasks)
+
+    def heldout_tasks(self, num_tasks):
+        return self.perturbation.heldout(jax.random.key(self.heldout_seed), num_tasks)
+
+    def reset(self, key, task):
+        state, observation = self.robot.reset(key, None)
+        return state, self.perturbation.observation(observation, task)
+
+    def step(self, state, action, task):
+        command = self.perturbation.action(clip_action(action), task) if self.perturbation.changes_actions else action
+        result = self.robot.step(state, command, None)
+        return result._replace(observation=self.perturbation.observation(result.observation, task))
+
+    def normalize_observation(self, observation):
+        return self.robot.normalize_observation(observation)
+
+    def __repr__(self) -> str:
+        return f"PerturbedEnv({self.name!r}: {self.robot!r} under {self.perturbation!r})"
+
+
+def perturb(robot: Env, perturbation: Perturbation, name: str | None = None, heldout_seed: int = 0) -> PerturbedEnv:
+    """The task family of `robot` under `perturbation` (named `<robot>-perturbed` by default)."""
+    return PerturbedEnv(robot, perturbation, name or f"{robot.name}-perturbed", heldout_seed)
+
+
+__all__ = [
+    "ActionLinearMap",
+    "ActionRotation",
+    "ActuatorGain",
+    "ActuatorPermutation",
+    "Compose",
+    "ObservationBias",
+    "PerturbedEnv",
+    "Perturbation",
+    "StepResult",
+    "perturb",
+]
