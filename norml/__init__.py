@@ -13,8 +13,9 @@ _register_gymnasium_envs()  # the norml/... Gymnasium ids exist once norml is im
 
 if TYPE_CHECKING:  # what IDEs and type checkers see; at run time each loads on first use (they import JAX)
     from norml import envs
+    from norml.api import train
     from norml.deploy import AdaptedPolicy, Agent, DeployError, load
-    from norml.training.train import TrainResult, train
+    from norml.training.train import TrainResult
 
 __all__ = ["AdaptedPolicy", "Agent", "DeployError", "TrainResult", "__version__", "envs", "load", "train"]
 
@@ -24,7 +25,7 @@ _LAZY = {
     "Agent": "norml.deploy",
     "AdaptedPolicy": "norml.deploy",
     "DeployError": "norml.deploy",
-    "train": "norml.training.train",
+    "train": "norml.api",
     "TrainResult": "norml.training.train",
 }
 

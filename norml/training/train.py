@@ -420,3 +420,17 @@ def train_seeds(
         TrainResult(o, _seed_state(state, i), log.metrics, compile_seconds, wall)
         for i, (o, log) in enumerate(zip(outs, logs, strict=True))
     ]
+
+
+def train_runs(
+    config: TrainConfig,
+    out_dir: str | Path | None = None,
+    seeds: list[int] | None = None,
+    force: bool = False,
+    resume: bool = False,
+    on_chunk: Callable | None = None,
+) -> TrainResult | list[TrainResult]:
+    """`train` for one run, or `train_seeds` (one result per seed) when `seeds` is given."""
+    if seeds is None:
+        return train(config, out_dir, force=force, on_chunk=on_chunk, resume=resume)
+    return train_seeds(config, list(seeds), out_dir, force=force, on_chunk=on_chunk, resume=resume)

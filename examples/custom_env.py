@@ -1,0 +1,67 @@
+"""A custom task family in ~50 lines: a 2-D glider whose motors may be wired with the wrong sign.
+
+The robot is written once as a functional env; the task family is that robot under a dynamics
+perturbation from norml (here ActuatorGain: each motor's gain in [0.5, 1.5], its sign flipped
+with probability 1/2). Registering it makes it usable everywhere, with no edit to norml:
+
+    norml train --env examples.custom_env:glider-flipped --algo norml --iterations 200
+    python -c "import norml, examples.custom_env; norml.train('glider-flipped', iterations=200)"
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from norml import envs
+
+GOAL = jnp.array([1.0, 0.5])
+
+
+class GliderState(NamedTuple):
+    position: jnp.ndarray  # (2,)
+
+
+@dataclass(frozen=True)
+class Glider(envs.Env):
+    """Moves by 0.2 x its (clipped) motor command per step; reward -||p - goal||; 20 steps."""
+
+    speed: float = 0.2
+    name = "glider"
+    observation_size = 2
+    action_size = 2
+    horizon = 20
+    discount = 0.95
+
+    def sample_tasks(self, key, num_tasks):
+        return jnp.zeros((num_tasks, 0))  # the robot alone has one task; perturbations add them
+
+    def heldout_tasks(self, num_tasks):
+        return jnp.zeros((num_tasks, 0))
+
+    def reset(self, key, task):
+        return GliderState(jnp.zeros(2)), jnp.zeros(2)
+
+    def step(self, state, action, task):
+        position = state.position + self.speed * jnp.clip(action, -1.5, 1.5)
+        reward = -jnp.linalg.norm(position - GOAL)
+        return envs.StepResult(GliderState(position), position, reward, jnp.zeros((), bool))
+
+    def normalize_observation(self, observation):
+        return observation / 2.0
+
+
+def glider_flipped(speed: float = 0.2) -> envs.Env:
+    """The family: motors with unknown gains and signs (4 sign patterns)."""
+    return envs.perturb(Glider(speed), envs.ActuatorGain(2, low=0.5, high=1.5, flip=0.5), "glider-flipped", 7)
+
+
+envs.register(
+    "glider-flipped",
+    glider_flipped,
+    defaults={"num_tasks": 8, "rollouts_per_task": 10, "eval_tasks": 8},
+    gymnasium="examples/GliderFlipped-v0",
+    description="2-D glider whose motors have unknown gains and signs",
+)

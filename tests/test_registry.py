@@ -1,0 +1,130 @@
+"""The env registry: registration, MODULE:NAME, entry points, env_kwargs and the Gymnasium adapter."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import textwrap
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from norml import envs
+from norml.config import ConfigError, TrainConfig, coerce, validate
+from norml.envs import registry
+from norml.envs.perturbations import ActuatorGain, GainParams, perturb
+from norml.envs.point import PointMassEnv
+from norml.presets import resolve_config
+
+TOY_MODULE = """
+from norml import envs
+from norml.envs.point import PointMassEnv
+
+
+def make(gain_low=0.5):
+    return envs.perturb(PointMassEnv(), envs.ActuatorGain(2, low=gain_low, flip=0.5), "{name}", 11)
+
+
+envs.register("{name}", make, defaults={{"num_tasks": 3}}, gymnasium="toytest/{gym}-v0")
+"""
+
+
+def write_module(tmp_path, monkeypatch, module: str, name: str, gym: str) -> None:
+    (tmp_path / f"{module}.py").write_text(textwrap.dedent(TOY_MODULE.format(name=name, gym=gym)))
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+
+def test_register_make_and_options():
+    spec = envs.register("test-gain-a", lambda low=0.5: perturb(PointMassEnv(), ActuatorGain(2, low=low), "x"))
+    assert envs.spec("test-gain-a") is spec and "test-gain-a" in envs.names()
+    assert envs.make("test-gain-a", low=0.2).perturbation.low == 0.2
+    with pytest.raises(envs.UnknownEnvError, match="does not take the options"):
+        envs.make("test-gain-a", hi=1.0)
+    with pytest.raises(envs.UnknownEnvError, match="already registered"):
+        envs.register("test-gain-a", lambda: PointMassEnv())
+    envs.register("test-gain-a", PointMassEnv, replace=True)
+    assert envs.make("test-gain-a") == PointMassEnv()
+    for bad in ("", "a:b", " x"):
+        with pytest.raises(envs.UnknownEnvError, match="must be a non-empty string"):
+            envs.register(bad, PointMassEnv)
+    with pytest.raises(envs.UnknownEnvError, match="unknown figure kinds"):
+        envs.register("test-gain-b", PointMassEnv, figures={"movie"})
+    with pytest.raises(envs.UnknownEnvError, match="unknown env 'nope'"):
+        envs.make("nope")
+
+
+def test_module_colon_name_imports_the_module(tmp_path, monkeypatch):
+    write_module(tmp_path, monkeypatch, "toy_envs_colon", "toy-colon", "ToyColon")
+    env = envs.make("toy_envs_colon:toy-colon", gain_low=0.25)
+    assert env.name == "toy-colon" and env.perturbation.low == 0.25
+    with pytest.raises(envs.UnknownEnvError, match="cannot import module 'no_such_module_x'"):
+        envs.spec("no_such_module_x:thing")
+    with pytest.raises(envs.UnknownEnvError, match="registered no env 'other'"):
+        envs.spec("toy_envs_colon:other")
+    # a config names it as given; validation imports and checks the options
+    config = validate(TrainConfig(env="toy_envs_colon:toy-colon", env_kwargs=coerce("env_kwargs", "gain_low=0.3")))
+    with pytest.raises(ConfigError, match="does not take the options"):
+        validate(config.replace(env_kwargs=coerce("env_kwargs", "gain=0.3")))
+    # no preset: the env's registered defaults and its own horizon and discount
+    resolved = resolve_config("toy_envs_colon:toy-colon", "norml")
+    assert (resolved.num_tasks, resolved.horizon, resolved.discount) == (3, 10, 0.9)
+    assert resolve_config("toy_envs_colon:toy-colon", "dr").inner_lr_init == 0.0
+
+
+def test_entry_points_register_installed_envs(tmp_path, monkeypatch):
+    write_module(tmp_path, monkeypatch, "toy_envs_plugin", "toy-plugin", "ToyPlugin")
+    (tmp_path / "toy_plugin_hook.py").write_text("def register_all():\n    import toy_envs_plugin  # noqa: F401\n")
+    entry = importlib.metadata.EntryPoint("toy", "toy_plugin_hook:register_all", registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "_entry_points_loaded", False)
+    monkeypatch.setattr(
+        registry.importlib.metadata,
+        "entry_points",
+        lambda group: [entry] if group == registry.ENTRY_POINT_GROUP else [],
+    )
+    assert envs.make("toy-plugin").name == "toy-plugin"
+    broken = importlib.metadata.EntryPoint("bad", "toy_plugin_hook:missing", registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "_entry_points_loaded", False)
+    monkeypatch.setattr(registry.importlib.metadata, "entry_points", lambda group: [broken])
+    with pytest.raises(envs.UnknownEnvError, match="entry point 'bad'"):
+        envs.names()
+
+
+def test_env_kwargs_parse_and_round_trip():
+    kwargs = coerce("env_kwargs", "sim_backend=mjx, sim_threads=2,flag=true,name=abc")
+    assert kwargs.as_dict() == {"flag": True, "name": "abc", "sim_backend": "mjx", "sim_threads": 2}
+    config = TrainConfig(env="halfcheetah-motor", env_kwargs=kwargs.__class__((("sim_threads", 2),)))
+    assert TrainConfig.from_dict(config.to_dict()) == config and hash(config) == hash(
+        TrainConfig.from_dict(config.to_dict())
+    )
+    for bad in ("novalue", "1x=2"):
+        with pytest.raises(ConfigError, match="env_kwargs"):
+            coerce("env_kwargs", bad)
+    legacy = TrainConfig.from_dict({"env": "halfcheetah-motor", "sim_backend": "mujoco-batch", "sim_threads": 0})
+    assert legacy.env_options == {"sim_backend": "mujoco-batch"}
+    # an old option of another env was ignored then and is dropped now
+    assert TrainConfig.from_dict({"env": "point-shaped", "cartpole_reference_observation": True}).env_options == {}
+
+
+def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkeypatch):
+    write_module(tmp_path, monkeypatch, "toy_envs_gym", "toy-gym", "ToyGym")
+    env = envs.make("toy_envs_gym:toy-gym")
+    gym_env = gymnasium.make("toytest/ToyGym-v0", task=[-1.0, 0.5])
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(gym_env.unwrapped, skip_render_check=True)
+    observation, _ = gym_env.reset(seed=0)
+    state, want = env.reset(jax.random.key(0), None)
+    np.testing.assert_array_equal(observation, want)
+    task = GainParams(jnp.array([-1.0, 0.5]))
+    for t in range(env.horizon):
+        action = np.array([np.cos(t), np.sin(t)], np.float32)
+        observation, reward, terminated, truncated, _ = gym_env.step(action)
+        result = env.step(state, jnp.asarray(action), task)
+        state = result.state
+        np.testing.assert_allclose(observation, result.observation, rtol=1e-6)
+        assert reward == pytest.approx(float(result.reward), rel=1e-6)
+        assert truncated == (t == env.horizon - 1)
+    with pytest.raises(ValueError, match="takes a task of 2 value"):
+        gymnasium.make("toytest/ToyGym-v0", task=[1.0])
