@@ -7,7 +7,7 @@ directory, a checkpoint that does not fit) is a `NormlError`; its message names 
 The other subclasses live beside the code that raises them, each also a `ValueError`:
 `CheckpointError` (norml.training.checkpoint), `RunDirError` (norml.training.train),
 `DeployError` (norml.deploy), `FiguresError` (norml.figures), `ExperimentError`
-(norml.experiments), `SweepError` (norml.sweep) and `CliError` (norml.cli).
+(norml.experiments), `SweepError` (norml.sweep) and `CliError` (norml.cli.common).
 """
 
 from __future__ import annotations

@@ -241,3 +241,78 @@ def test_console_entry_point_runs_as_a_module():
         __import__("norml.envs", fromlist=["ENV_NAMES"]).ENV_NAMES
     )
     assert "Traceback" not in proc.stderr
+
+
+def _subcommands():
+    import argparse
+
+    from norml.cli import build_parser
+
+    (action,) = (a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices
+
+
+def test_every_subcommand_dispatches_through_its_func_default():
+    commands = _subcommands()
+    assert {"train", "presets", "eval", "adapt", "rollout", "experiment", "figures", "claims", "sweep"} <= set(commands)
+    for name, parser in commands.items():
+        assert callable(parser.get_default("func")), name
+
+
+def test_an_error_from_any_command_is_one_line_with_its_exit_code(monkeypatch, capsys):
+    from norml.cli import presets
+    from norml.errors import NonFiniteError, NormlError
+    from norml.training.checkpoint import CheckpointError
+
+    cases = (
+        (NormlError("bad input, and how to fix it"), 2),
+        (CheckpointError("no checkpoint in 'x'"), 2),  # a lower layer's error, caught by main alone
+        (NonFiniteError("outer_loss is nan at iteration 3"), 3),
+    )
+    for error, code in cases:
+
+        def fail(args, error=error):
+            raise error
+
+        monkeypatch.setattr(presets, "run", fail)  # the func that `presets` dispatches to
+        assert run_cli(["presets"], capsys) == (code, "", f"norml: error: {error}\n")
+
+
+def test_user_facing_errors_are_norml_errors_and_value_errors():
+    from norml.cli.common import CliError
+    from norml.deploy import DeployError
+    from norml.errors import ConfigError, NonFiniteError, NormlError, UnknownEnvError
+    from norml.experiments import ExperimentError
+    from norml.figures import FiguresError
+    from norml.sweep import SweepError
+    from norml.training.checkpoint import CheckpointError
+    from norml.training.train import RunDirError
+
+    user_errors = (ConfigError, UnknownEnvError, CheckpointError, RunDirError, DeployError, FiguresError)
+    for cls in (*user_errors, ExperimentError, SweepError):
+        assert issubclass(cls, NormlError) and issubclass(cls, ValueError), cls
+    assert issubclass(CliError, NormlError)
+    assert not issubclass(NonFiniteError, NormlError)  # exit code 3, not a usage error
+
+
+def test_no_module_below_the_command_line_imports_it():
+    import ast
+    from pathlib import Path
+
+    import norml
+
+    root = Path(norml.__file__).parent
+    offenders = []
+    for path in root.rglob("*.py"):
+        if path.relative_to(root).parts[0] in ("cli", "__main__.py"):  # the command line, and python -m norml
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                assert node.level == 0, f"{path}:{node.lineno}: a relative import"
+                names = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            if any(n == "norml.cli" or n.startswith("norml.cli.") for n in names):
+                offenders.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert offenders == []

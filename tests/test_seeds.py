@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from norml.cli import CliError, main, parse_seeds
+from norml.cli import main
+from norml.cli.common import CliError, parse_seeds
 from norml.training import checkpoint
 from norml.training.loggers import is_timing_key
 from norml.training.train import train, train_seeds

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from norml.cli.common import CliError, require_positive
+
 TRANSITION_KEYS = ("observations", "actions", "next_observations")
 OPTIONAL_KEYS = ("rewards", "valid")
 
@@ -34,6 +36,7 @@ def add_parsers(sub) -> None:
     adapt.add_argument("--out", required=True, metavar="ADAPTED_DIR", help="new directory for the adapted policy")
     adapt.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
     adapt.add_argument("--force", action="store_true", help="replace an existing adapted-policy directory")
+    adapt.set_defaults(func=run_adapt)
 
     rollout = sub.add_parser(
         "rollout",
@@ -64,14 +67,7 @@ def add_parsers(sub) -> None:
         help="act with the mean action (the default)",
     )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions")
-
-
-def _errors():
-    from norml.cli import CliError
-    from norml.deploy import DeployError
-    from norml.training.checkpoint import CheckpointError
-
-    return CliError, (DeployError, CheckpointError)
+    rollout.set_defaults(func=run_rollout)
 
 
 def read_transitions(path: str | Path) -> dict:
@@ -112,7 +108,6 @@ def read_transitions(path: str | Path) -> dict:
 
 
 def run_adapt(args) -> int:
-    CliError, errors = _errors()
     from norml.deploy import AdaptedPolicy, Agent, is_policy_dir, load
 
     out = Path(args.out)
@@ -120,16 +115,13 @@ def run_adapt(args) -> int:
         raise CliError(f"--out {str(out)!r} already exists; choose another directory or pass --force")
     if out.exists() and not is_policy_dir(out):
         raise CliError(f"--out {str(out)!r} exists and is not an adapted-policy directory; it is left as it is")
-    try:
-        arrays = read_transitions(args.transitions)
-        agent = load(args.run_dir, args.checkpoint)
-        if isinstance(agent, AdaptedPolicy):
-            raise CliError(f"{args.run_dir!r} is an adapted policy; adapt from the run directory it came from")
-        assert isinstance(agent, Agent)
-        policy = agent.adapt(**arrays)
-        policy.save(out, force=args.force)
-    except errors as exc:
-        raise CliError(str(exc)) from None
+    arrays = read_transitions(args.transitions)
+    agent = load(args.run_dir, args.checkpoint)
+    if isinstance(agent, AdaptedPolicy):
+        raise CliError(f"{args.run_dir!r} is an adapted policy; adapt from the run directory it came from")
+    assert isinstance(agent, Agent)
+    policy = agent.adapt(**arrays)
+    policy.save(out, force=args.force)
     used = policy.source.get("transitions", 0)
     what = "returned its meta-policy (dr does not adapt)" if not policy.adapted else f"adapted from {used} transitions"
     print(f"{agent.config.algo} on {agent.config.env}, iteration {agent.iteration}: {what}\n  wrote {out}")
@@ -142,36 +134,28 @@ def _task_value(env_name: str, text: str):
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
-        raise ValueError(f"--task must be a finite number, got {text!r}")
+        raise CliError(f"--task must be a finite number, got {text!r}")
     if env_name == "halfcheetah-motor":
         if value not in (0.0, 1.0):
-            raise ValueError(f"--task for halfcheetah-motor is 0 (motors as built) or 1 (thighs swapped), got {text!r}")
+            raise CliError(f"--task for halfcheetah-motor is 0 (motors as built) or 1 (thighs swapped), got {text!r}")
         return bool(value)
     return value
 
 
 def run_rollout(args) -> int:
-    CliError, errors = _errors()
     import gymnasium
     import numpy as np
 
     from norml.deploy import Agent, load
     from norml.evaluation import mean_and_half_width
 
-    if args.episodes < 1:
-        raise CliError(f"--episodes must be >= 1, got {args.episodes}")
+    require_positive("--episodes", args.episodes)
     if args.env is not None and args.env not in GYM_ENVS:
         raise CliError(f"unknown --env {args.env!r}; choose one of: {', '.join(GYM_ENVS)}")
-    try:
-        loaded = load(args.policy, args.checkpoint)
-    except errors as exc:
-        raise CliError(str(exc)) from None
+    loaded = load(args.policy, args.checkpoint)
     policy = loaded.policy if isinstance(loaded, Agent) else loaded
     env_name = args.env or policy.config.env
-    try:
-        task = _task_value(env_name, args.task)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    task = _task_value(env_name, args.task)
     gym_id, task_kwarg, fixed, _ = GYM_ENVS[env_name]
     env = gymnasium.make(gym_id, **{task_kwarg: task}, **fixed)
     obs_size, act_size = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)

@@ -1,0 +1,58 @@
+"""The `norml` command line.
+
+Each command lives in its own module (train, presets, eval, deploy for adapt and rollout,
+experiment, figures, claims, sweep), whose `add_parsers(sub)` adds its subparser(s) with
+`set_defaults(func=...)`; `main` parses, then calls `args.func(args)`. Errors are handled once,
+here: any `NormlError` (bad input: a config value, a run directory, a checkpoint, a CLI flag)
+prints `norml: error: MESSAGE` and exits 2, a diverged training (`NonFiniteError`) exits 3, and
+Ctrl-C exits 130. Nothing below this layer imports norml.cli.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from norml.cli import claims, deploy, experiment, figures, presets, sweep, train
+from norml.cli import eval as evaluate
+from norml.cli.common import EXIT_INTERRUPTED, EXIT_NONFINITE, EXIT_USAGE, Parser, overview
+from norml.errors import NonFiniteError, NormlError
+
+__all__ = ["build_parser", "main"]
+
+COMMANDS = (train, presets, evaluate, deploy, experiment, figures, claims, sweep)  # in the order --help lists them
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(
+        prog="norml",
+        description="No-Reward Meta Learning (NoRML) and MAML-RL in JAX.",
+        epilog=overview(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for command in COMMANDS:
+        command.add_parsers(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return EXIT_USAGE
+        from norml.compilation_cache import enable_compilation_cache
+
+        enable_compilation_cache()  # before anything compiles; NORML_COMPILATION_CACHE=off turns it off
+        return args.func(args)
+    except NormlError as exc:  # bad input of any kind: one line, no traceback
+        print(f"norml: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except NonFiniteError as exc:  # nothing of the diverged iteration was saved; resume with other settings
+        print(f"norml: error: {exc}", file=sys.stderr)
+        return EXIT_NONFINITE
+    except KeyboardInterrupt:
+        print("norml: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED

@@ -1,0 +1,102 @@
+"""What the command modules share: exit codes, `CliError`, the parser that raises it, helpers.
+
+This module (and the rest of norml.cli) is the top layer: nothing else in norml imports it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+from typing import Any
+
+from norml.algorithms import ALGORITHMS
+from norml.config import TrainConfig
+from norml.errors import NormlError
+
+EXIT_USAGE = 2  # bad input of any kind (a NormlError): one line on stderr, no traceback
+EXIT_NONFINITE = 3  # training diverged: not a usage error, but a clean stop
+EXIT_INTERRUPTED = 130  # Ctrl-C
+
+
+class CliError(NormlError):
+    """A user error on the command line: printed as one line, exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors raise CliError (one line) instead of exiting."""
+
+    def error(self, message):  # one line, not usage + traceback
+        raise CliError(message)
+
+
+def env_names() -> tuple[str, ...]:
+    from norml.envs import ENV_NAMES
+
+    return ENV_NAMES
+
+
+def overview() -> str:
+    """The envs, algorithms and presets, for the epilog of `norml --help` and `norml train --help`."""
+    from norml.presets import preset_names
+
+    algos = "\n".join(f"  {a.name:<12} {a.paper_name:<18} {a.summary}" for a in ALGORITHMS.values())
+    return (
+        f"environments:\n  {', '.join(env_names())}\n\nalgorithms:\n{algos}\n\n"
+        f"presets (env/algo, the reference's hyperparameters):\n  {', '.join(preset_names())}"
+    )
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,3,7' -> [0, 3, 7]; '1-2,5' -> [1, 2, 5]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                lo, hi = part.split("-", 1)
+                seeds.extend(range(int(lo), int(hi) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise CliError(f"--seeds must look like 0-4 or 0,3,7, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise CliError(f"--seeds must name distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def parse_counts(text: str, flag: str) -> tuple[int, ...]:
+    """'1,5,25' -> (1, 5, 25): a comma-separated list of integers >= 1 given as `flag`."""
+    try:
+        counts = tuple(int(k) for k in text.split(","))
+    except ValueError:
+        raise CliError(f"{flag} must be a comma-separated list of integers, got {text!r}") from None
+    if min(counts) < 1:
+        raise CliError(f"{flag} must be integers >= 1, got {text!r}")
+    return counts
+
+
+def require_positive(flag: str, value: int) -> None:
+    if value < 1:
+        raise CliError(f"{flag} must be >= 1, got {value}")
+
+
+def add_config_fields(parser, skip: tuple[str, ...], shown: dict[str, str]) -> None:
+    """`--field-name V` for each TrainConfig field not in `skip` (stored as `field_<name>`); the
+    fields in `shown` (name -> metavar) are in the usage with their help, the others hidden."""
+    for f in fields(TrainConfig):
+        if f.name in skip:
+            continue
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"),
+            dest="field_" + f.name,
+            metavar=shown.get(f.name, "V"),
+            help=f.metadata["doc"] if f.name in shown else argparse.SUPPRESS,
+        )
+
+
+def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The config fields given on the command line (see `add_config_fields`)."""
+    return {
+        name[len("field_") :]: value
+        for name, value in vars(args).items()
+        if name.startswith("field_") and value is not None
+    }

@@ -1,0 +1,51 @@
+"""`norml sweep`: the command's arguments; the sweep itself is norml.sweep.run_sweep."""
+
+from __future__ import annotations
+
+from norml.cli.common import add_config_fields
+from norml.sweep import JOURNAL_NAME, run_sweep
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="random search (or TPE) over outer lr, inner lr and initial log-std, on Optuna",
+        description=(
+            "Sweep the paper's three hyperparameters (outer_lr beta and inner_lr_init alpha log-uniform "
+            "over value/10..value*10, log_std_init uniform over value-1.5..value+1.5, around the preset "
+            "or --config file; dr keeps alpha = 0; a swept field given as a flag is held fixed). Each "
+            "trial trains in DIR/trials/NNN; the objective is the final held-out post-adaptation return "
+            "(maximized). Writes DIR/trials.csv and DIR/best_config.json (for norml train --config). "
+            "Needs Optuna: pip install 'norml[sweep]'."
+        ),
+        epilog="Any config field can be given as for 'norml train' (see norml train --help), e.g. --iterations 200.",
+    )
+    p.add_argument("--env", required=True, help="environment")
+    p.add_argument("--algo", required=True, help="algorithm")
+    p.add_argument("--trials", required=True, type=int, metavar="N", help="trials in the study (the sweep stops there)")
+    p.add_argument(
+        "--storage",
+        metavar="URL_OR_PATH",
+        help=f"journal file path, or a database URL (postgresql://..., sqlite:///...) shared by "
+        f"workers on many machines (default: DIR/{JOURNAL_NAME})",
+    )
+    p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes on this machine (default 1)")
+    p.add_argument("--study", metavar="NAME", help="study name (default ENV-ALGO)")
+    p.add_argument(
+        "--sampler", choices=("random", "tpe"), default="random", help="random search (default, as the paper) or TPE"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the sampler and of every trial's training (default 0)"
+    )
+    p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-ENV-ALGO-TIME)")
+    p.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
+    p.add_argument("--network", choices=("paper", "reference"), help="network sizes over the preset (as for train)")
+    p.add_argument(
+        "--range",
+        action="append",
+        default=[],
+        metavar="FIELD=LOW:HIGH",
+        help="another range for a swept field, e.g. outer_lr=1e-4:1e-2 (repeatable)",
+    )
+    add_config_fields(p, skip=("env", "algo", "seed"), shown={"iterations": "N"})
+    p.set_defaults(func=run_sweep)

@@ -1,0 +1,133 @@
+"""`norml train`: meta-train ALGO on ENV from its preset, or resume a run from its latest checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+from pathlib import Path
+
+from norml.algorithms import ALGORITHMS
+from norml.cli.common import CliError, add_config_fields, config_overrides, env_names, overview, parse_seeds
+from norml.config import field_help, load_config_file
+
+
+def add_parsers(sub) -> None:
+    train = sub.add_parser(
+        "train",
+        help="meta-train a policy",
+        description="Meta-train ALGO on ENV from its preset; any config field can be overridden.",
+        epilog=overview()
+        + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n"
+        + field_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    train.add_argument("--env", help="environment: " + ", ".join(env_names()))
+    train.add_argument("--algo", help="algorithm: " + ", ".join(ALGORITHMS))
+    train.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    train.add_argument(
+        "--seeds", metavar="LIST", help="several seeds in one compiled run, e.g. 0-4 or 0,3,7 (writes DIR/seed_<s>/)"
+    )
+    train.add_argument(
+        "--network",
+        choices=("paper", "reference"),
+        help="network sizes over the preset: the paper's (2x50 tanh policy, 2x50 ReLU A_psi) or the reference code's",
+    )
+    train.add_argument("--out", help="run directory (default: runs/ENV-ALGO-seedS-TIME)")
+    train.add_argument("--config", help="JSON or TOML file of config fields (applied after the preset)")
+    train.add_argument("--force", action="store_true", help="reuse an output directory that holds a run")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    group = train.add_argument_group("config fields (override the preset)")
+    # the common ones in usage; all are listed in the epilog
+    add_config_fields(group, skip=("env", "algo"), shown={"iterations": "I", "seed": "S"})
+    train.set_defaults(func=run)
+
+
+def _resolve_resume(args, file_fields, overrides):
+    """The config and the seeds of the run being resumed (one run dir, or seed_<s>/ dirs)."""
+    from norml.config import apply_overrides, validate
+    from norml.training import checkpoint
+
+    out = Path(args.resume)
+    if args.out and Path(args.out) != out:
+        raise CliError("--resume continues a run in its own directory; drop --out")
+    if args.network or args.seeds:
+        raise CliError("--network and --seeds are fixed by the run being resumed; drop them")
+    seed_dirs = sorted(out.glob("seed_*"), key=lambda p: p.name)
+    seeds = None
+    probe = out
+    if seed_dirs and not (out / checkpoint.CHECKPOINT_DIR).exists():
+        try:
+            seeds = sorted(int(p.name[len("seed_") :]) for p in seed_dirs)
+        except ValueError:
+            raise CliError(f"{str(out)!r} holds seed directories with bad names") from None
+        probe = seed_dirs[0]
+    meta = checkpoint.read_meta(checkpoint.latest_dir(probe))
+    stored = checkpoint.config_of(meta)
+    for key, value in (("env", args.env), ("algo", args.algo)):
+        if value is not None and value != getattr(stored, key):
+            raise CliError(f"--{key} {value} does not match the run's {key} {getattr(stored, key)!r}")
+    config = validate(apply_overrides(apply_overrides(stored, file_fields), overrides))
+    return config, str(out), seeds, meta["iteration"]
+
+
+def run(args) -> int:
+    from norml.presets import resolve_config
+    from norml.training.train import prepare_run_dir, seed_dir, train, train_seeds
+
+    file_fields = load_config_file(args.config) if args.config else {}
+    overrides = config_overrides(args)
+    done_before = 0
+    if args.resume:
+        config, out, seeds, done_before = _resolve_resume(args, file_fields, overrides)
+    else:
+        if not args.env or not args.algo:
+            raise CliError("train needs --env and --algo (or --resume DIR)")
+        seeds = parse_seeds(args.seeds) if args.seeds else None
+        if seeds is not None and "seed" in overrides:
+            raise CliError("give either --seed or --seeds")
+        config = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
+        label = f"seeds{args.seeds}" if seeds else f"seed{config.seed}"
+        out = args.out or str(
+            Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+        )
+        # refuse a used or unwritable directory before any work
+        for path in [seed_dir(out, s) for s in seeds] if seeds else [out]:
+            prepare_run_dir(path, args.force)
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
+        bar.update(done_before)
+
+    def on_chunk(chunk):
+        if bar is not None:
+            runs = chunk if seeds else [chunk]
+            pre = sum(r[-1]["pre_return"] for r in runs) / len(runs)
+            post = sum(r[-1]["post_return"] for r in runs) / len(runs)
+            bar.set_postfix(pre=f"{pre:.3f}", post=f"{post:.3f}", refresh=False)
+            bar.update(len(runs[0]))
+
+    try:  # a RunDirError, CheckpointError or NonFiniteError goes on to main, once the bar is closed
+        if seeds:
+            results = train_seeds(config, seeds, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
+        else:
+            results = [train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))]
+    finally:
+        if bar is not None:
+            bar.close()
+    first = results[0]
+    steps = sum(r.metrics[-1]["env_steps"] for r in results)
+    print(
+        f"done: {config.algo} on {config.env}, {len(first.metrics)} iterations x {len(results)} seed(s) in "
+        f"{first.wall_seconds:.1f} s (first call incl. compile {first.compile_seconds:.1f} s), {steps:,} env steps "
+        f"({steps / max(first.wall_seconds, 1e-9):,.0f}/s)"
+    )
+    for seed, result in zip(seeds or [config.seed], results, strict=True):
+        window = min(50, len(result.metrics))
+        print(
+            f"  seed {seed}: pre_return {result.final('pre_return', window):.4f}, "
+            f"post_return {result.final('post_return', window):.4f} (mean of the last {window} iterations)"
+        )
+    print(f"  wrote {out}: config.json, metrics.jsonl and checkpoints{' per seed_<s>/' if seeds else ''}")
+    return 0
