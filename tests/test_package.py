@@ -11,6 +11,7 @@ import norml
 
 
 def test_public_api_imports_from_the_package():
+    import norml.api
     import norml.deploy
     import norml.training
     from norml import AdaptedPolicy, Agent, DeployError, TrainResult, envs, load, train
@@ -21,7 +22,7 @@ def test_public_api_imports_from_the_package():
         norml.deploy.AdaptedPolicy,
         norml.deploy.DeployError,
     )
-    assert (train, TrainResult) == (norml.training.train, norml.training.TrainResult)
+    assert (train, TrainResult) == (norml.api.train, norml.training.TrainResult)
     assert envs.make("point-shaped").horizon > 0
     assert set(norml.__all__) <= set(dir(norml))
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
