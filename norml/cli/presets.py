@@ -8,9 +8,9 @@ def add_parsers(sub) -> None:
 
 
 def run(args) -> int:
-    from norml.presets import ENV_DEFAULTS, PRESETS
+    from norml.presets import PRESETS, env_batch_defaults
 
     for (env, algo), values in PRESETS.items():
-        shown = ", ".join(f"{k}={v}" for k, v in {**ENV_DEFAULTS[env], **values}.items())
+        shown = ", ".join(f"{k}={v}" for k, v in {**env_batch_defaults(env), **values}.items())
         print(f"{env}/{algo}: {shown}")
     return 0
