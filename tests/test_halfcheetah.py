@@ -184,11 +184,14 @@ def test_env_is_cheap_hashable_and_chosen_by_config():
     from norml.presets import resolve_config
 
     config = resolve_config("halfcheetah-motor", "norml")
-    env = envs.make("halfcheetah-motor", config)
+    kwargs = config.env_options
+    env = envs.make("halfcheetah-motor", **kwargs)
     assert env.backend_name == "mujoco-batch"  # auto on the CPU
-    assert env == envs.make("halfcheetah-motor", config) and hash(env) == hash(envs.make("halfcheetah-motor", config))
-    assert env != envs.make("halfcheetah-motor", config.replace(sim_threads=1))
-    assert envs.make("halfcheetah-motor", config.replace(sim_backend="mjx")).backend_name == "mjx"
+    assert env == envs.make("halfcheetah-motor", **kwargs) and hash(env) == hash(
+        envs.make("halfcheetah-motor", **kwargs)
+    )
+    assert env != envs.make("halfcheetah-motor", **{**kwargs, "sim_threads": 1})
+    assert envs.make("halfcheetah-motor", **{**kwargs, "sim_backend": "mjx"}).backend_name == "mjx"
     assert (env.observation_size, env.action_size, env.horizon, env.discount) == (14, 6, 1000, 0.99)
 
 

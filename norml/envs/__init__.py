@@ -90,6 +90,37 @@ register(
 )
 
 
+def _locomotion(factory: str):
+    """A factory that imports norml.envs.locomotion on first use (MuJoCo itself loads on first step)."""
+
+    def make_family(sim_backend: str = "auto", sim_threads: int = 0) -> Env:
+        from norml.envs import locomotion
+
+        return getattr(locomotion, factory)(sim_backend, sim_threads)
+
+    make_family.__name__ = make_family.__qualname__ = factory
+    return make_family
+
+
+# Gymnasium's v5 robots (norml.envs.locomotion); two tasks per swap family: evaluate both
+_SWAP_DEFAULTS = dict(num_tasks=4, rollouts_per_task=20, eval_tasks=2)
+_SENSOR_DEFAULTS = dict(num_tasks=8, rollouts_per_task=20, eval_tasks=4)
+for _name, _factory, _id, _defaults, _description in (
+    ("ant-swap", "ant_swap_env", "AntSwap", _SWAP_DEFAULTS, "Ant-v5 with legs 1 and 2 exchanging actuators"),
+    ("hopper-swap", "hopper_swap_env", "HopperSwap", _SWAP_DEFAULTS, "Hopper-v5 with thigh and foot swapped"),
+    ("walker-swap", "walker_swap_env", "WalkerSwap", _SWAP_DEFAULTS, "Walker2d-v5 with the thighs swapped"),
+    ("hopper-sensor", "hopper_sensor_env", "HopperSensor", _SENSOR_DEFAULTS, "Hopper-v5, thigh-angle sensor bias"),
+    ("walker-sensor", "walker_sensor_env", "WalkerSensor", _SENSOR_DEFAULTS, "Walker2d-v5, thigh-angle sensor bias"),
+):
+    register(
+        _name,
+        _locomotion(_factory),
+        defaults=_defaults,
+        gymnasium=f"norml/{_id}-v0",
+        description=_description,
+    )
+
+
 def __getattr__(name: str):
     if name == "ENV_NAMES":  # the registered names now; kept for old callers, use names()
         return names()
