@@ -269,3 +269,69 @@ def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
         assert d["mean"] == pytest.approx(pitch.mean()) and sum(d["histogram"]) == len(pitch)
     # the learning curve falls back to the training post_return: these runs never evaluated
     assert not load(out, "learning_curves_halfcheetah-motor")["algorithms"]["norml"]["held_out"]
+
+
+def test_every_figure_spec_has_a_unique_name_and_a_known_env_kind():
+    from norml import envs
+    from norml.figures import SPECS
+
+    names = [spec.name for spec in SPECS]
+    assert len(set(names)) == len(names)
+    assert all(spec.kind is None or spec.kind in envs.FIGURE_KINDS for spec in SPECS)
+    assert {spec.kind for spec in SPECS} == {None, *envs.FIGURE_KINDS}  # every kind has its figure
+
+
+def _line_env():
+    """A toy user env: a point on a line that should reach the task's goal in [-1, 1]."""
+    from dataclasses import dataclass
+
+    import jax
+
+    from norml.envs import Env, StepResult
+
+    @dataclass(frozen=True)
+    class Line(Env):
+        name = "toy-line"
+        observation_size = 1
+        action_size = 1
+        horizon = 5
+        discount = 0.9
+
+        def sample_tasks(self, key, num_tasks):
+            return jax.random.uniform(key, (num_tasks,), minval=-1.0, maxval=1.0)
+
+        def heldout_tasks(self, num_tasks):
+            return jnp.linspace(-1.0, 1.0, num_tasks)
+
+        def reset(self, key, task):
+            del key, task
+            return jnp.zeros(1), jnp.zeros(1)
+
+        def step(self, state, action, task):
+            position = jnp.clip(state + 0.5 * jnp.clip(action, -1.0, 1.0), -2.0, 2.0)
+            return StepResult(position, position, -jnp.abs(position[0] - task), jnp.zeros((), bool))
+
+        def normalize_observation(self, observation):
+            return observation / 2.0
+
+    return Line()
+
+
+def test_a_user_env_without_figure_kinds_gets_the_generic_figures(tmp_path, small_config, monkeypatch):
+    from norml import envs
+    from norml.envs import registry
+
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))  # the toy env goes with the test
+    envs.register("toy-line", _line_env, description="a test's 1-D point", replace=True)
+    tiny = dict(iterations=2, num_tasks=2, rollouts_per_task=2, eval_every=2, eval_tasks=2, checkpoint_every=2)
+    config = small_config(SMALL, tiny, env="toy-line", algo="norml")  # learned advantage, checkpoints
+    train(config, tmp_path / "runs" / "norml")
+    out = tmp_path / "figs"
+    result = make_figures([tmp_path / "runs"], out, rollout_counts=(1,))
+    assert set(result["figures"]) == {"learning_curves_toy-line", "rollout_counts_toy-line"}
+    for name in result["figures"]:
+        assert all((out / f"{name}.{ext}").is_file() for ext in ("png", "pdf", "json"))
+    assert not [p for p in out.iterdir() if p.name.startswith(("advantage_", "trajectories_", "pitch_"))]
+    assert [line.split(":")[0] for line in result["skipped"]] == ["advantage", "trajectories", "pitch"]
+    assert "### toy-line" in (out / "report.md").read_text()
+    assert (out / "summary.json").is_file()

@@ -1,0 +1,214 @@
+"""report.md and summary.json: the numbers behind each figure as markdown tables.
+
+Each `*_lines(data, name)` gives a figure's section for one env (its heading, the image and the
+tables of its data); the rest is the opening table of runs, the final returns over seeds, the
+lines of skipped figures and the files themselves.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from norml.algorithms import ALGORITHMS
+from norml.figures.data import (
+    PITCH_ALGOS,
+    ROLLOUT_COUNT_ALGOS,
+    TRAJECTORIES,
+    TRAJECTORY_ALGOS,
+    angle_index,
+    clean,
+)
+from norml.figures.plots import PANEL_TITLES
+from norml.figures.runs import FiguresError, Run, has_checkpoint, paper_name
+from norml.fsutil import writable_dir_problem, write_text_atomic
+from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
+
+
+# ---------------------------------------------------------------------------------- files
+def write_json(out: Path, name: str, data: dict) -> str:
+    path = out / f"{name}.json"
+    write_text_atomic(path, json.dumps(clean(data), indent=1) + "\n")
+    return path.name
+
+
+def prepare_out(out: str | Path) -> Path:
+    out = Path(out)
+    problem = writable_dir_problem(out, "--out")
+    if problem:
+        raise FiguresError(problem)
+    return out
+
+
+# ---------------------------------------------------------------------------------- the whole report
+def opening_lines(runs: list[Run], seed: int) -> list[str]:
+    """report.md's title and its table of the runs read."""
+    lines = ["# norml figures", "", f"{len(runs)} run(s); evaluation seed {seed}.", ""]
+    lines += markdown_table(
+        ["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
+        [
+            [
+                f"`{r.path}`",
+                r.env,
+                r.algo,
+                str(r.seed),
+                str(r.metrics[-1]["iteration"] if r.metrics else 0),
+                fmt((final_held_out(r.metrics) or (None, None))[1]),
+                "yes" if has_checkpoint(r) else "no",
+            ]
+            for r in runs
+        ],
+    )
+    return [*lines, ""]
+
+
+def summary_lines(out: Path, by_env: dict[str, dict[str, list[Run]]]) -> list[str]:
+    """Write summary.json (the final returns over seeds) and give its report.md section."""
+    summary = summarize(by_env)
+    write_json(out, "summary", summary)
+    return report_lines(summary, {algo: paper_name(algo) for algo in ALGORITHMS})
+
+
+def skipped_lines(skipped: list[str]) -> list[str]:
+    return ["## Skipped", ""] + [f"- {line}" for line in skipped] + [""] if skipped else []
+
+
+# ---------------------------------------------------------------------------------- one figure's section
+# what each figure's data file holds, after its image
+_ADVANTAGE_ABOUT = "A_psi at s = (0, 0), a = (cos w, sin w), s' = clip(s + a), for w = 0..359 degrees"
+_TRAJECTORIES_ABOUT = (
+    f"{TRAJECTORIES} rollouts each on phi = 0; fine-tuned from K = rollouts_per_task rollouts of the "
+    "meta-policy; the lowest seed of each algorithm"
+)
+_PITCH_ABOUT = (
+    'info["pitch"] at every step of the adapted policies\' rollouts on the held-out tasks; '
+    "the lowest seed of each algorithm"
+)
+_ROLLOUT_COUNTS_ABOUT = (
+    "latest checkpoints, the run's held-out tasks, adapted from K rollouts of the meta-policy, "
+    "scored over rollouts_per_task episodes"
+)
+
+
+def _run_label(d: dict) -> str:
+    return f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})"
+
+
+def _heading(data: dict, name: str, about: str = "") -> list[str]:
+    """The env's heading and the image, with what its data file holds."""
+    what = f"data: `{name}.json`" + (f"; {about}" if about else "")
+    return [f"### {data['env']}", "", f"![{name}]({name}.png) ({what})", ""]
+
+
+def _missing_lines(algos: tuple[str, ...], present, consequence: str) -> list[str]:
+    """A line naming the algorithms among `algos` not in `present` (no line if none is missing)."""
+    missing = ", ".join(a for a in algos if a not in present)
+    return [f"- no {missing} run with checkpoints: {consequence}", ""] if missing else []
+
+
+def _band_cells(low: list | None, high: list | None, j: int) -> list[str]:
+    return ["n/a (one seed)"] * 2 if low is None or high is None else [fmt(low[j]), fmt(high[j])]
+
+
+def learning_curve_lines(data: dict, name: str) -> list[str]:
+    lines = _heading(data, name)
+    for algo, d in data["algorithms"].items():
+        where = (
+            "held-out eval_post_return"
+            if d["held_out"]
+            else "**training post_return (some seed has no evaluation rows)**"
+        )
+        lines += [f"{d['label']} ({algo}), seeds {d['seeds']}, {where}:", ""]
+        lines += markdown_table(
+            ["iteration", "mean", "95 % band low", "95 % band high"],
+            [
+                [str(i), fmt(m)] + _band_cells(d["band_low"], d["band_high"], j)
+                for j, (i, m) in enumerate(zip(d["iterations"], d["mean"], strict=True))
+            ],
+        )
+        lines.append("")
+    return lines
+
+
+def advantage_lines(data: dict, name: str) -> list[str]:
+    lines = _heading(data, name, _ADVANTAGE_ABOUT)
+    header = ["iteration"] + [f"A at {a} deg" for a in (0, 90, 180, 270)]
+    header += ["argmax (deg)", "A(0 deg) - A(180 deg)", "min", "max"]
+    for d in data["runs"]:
+        if len(d["available_checkpoints"]) < 2:
+            lines.append(
+                f"- {paper_name(d['algo'])} seed {d['seed']}: only checkpoint(s) {d['available_checkpoints']}; "
+                "train with keep_checkpoints=0 to keep every checkpoint"
+            )
+        lines += [f"{paper_name(d['algo'])} seed {d['seed']}:", ""]
+        lines += markdown_table(
+            header,
+            [
+                [str(c["iteration"])]
+                + [fmt(c["advantage"][angle_index(a)]) for a in (0, 90, 180, 270)]
+                + [fmt(c["argmax_deg"], 0), fmt(c["a0_minus_a180"]), fmt(c["min"]), fmt(c["max"])]
+                for c in d["checkpoints"]
+            ],
+        )
+        lines.append("")
+    return lines
+
+
+def trajectory_lines(data: dict, name: str) -> list[str]:
+    lines = _heading(data, name, _TRAJECTORIES_ABOUT)
+    lines += _missing_lines(TRAJECTORY_ALGOS, {d["algo"] for d in data["runs"]}, "that row is missing")
+    rows = [
+        [
+            _run_label(d),
+            PANEL_TITLES[panel],
+            fmt(float(np.mean(p["returns"]))),
+            fmt(float(np.mean(p["final_distance"]))),
+            fmt(p["final_spread"]),
+        ]
+        for d in data["runs"]
+        for panel, p in d["panels"].items()
+    ]
+    lines += markdown_table(
+        ["run", "policy", "mean return", "mean final distance to goal", "spread of final positions"], rows
+    )
+    return [*lines, ""]
+
+
+def pitch_lines(data: dict, name: str) -> list[str]:
+    lines = _heading(data, name, _PITCH_ABOUT)
+    lines += _missing_lines(PITCH_ALGOS, data["algorithms"], "one distribution only")
+    lines += markdown_table(
+        ["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],
+        [
+            [
+                _run_label(d),
+                str(len(d["pitch"])),
+                fmt(d["mean"]),
+                fmt(d["std"]),
+                fmt(d["percentiles"]["5"]),
+                fmt(d["percentiles"]["50"]),
+                fmt(d["percentiles"]["95"]),
+                fmt(d["mean_return"]),
+            ]
+            for d in data["algorithms"].values()
+        ],
+    )
+    return [*lines, ""]
+
+
+def rollout_count_lines(data: dict, name: str) -> list[str]:
+    lines = _heading(data, name, _ROLLOUT_COUNTS_ABOUT)
+    lines += _missing_lines(ROLLOUT_COUNT_ALGOS, data["algorithms"], "one curve only")
+    for algo, d in data["algorithms"].items():
+        lines += [f"{d['label']} ({algo}), seeds {d['seeds']}, band: {d['band']}:", ""]
+        lines += markdown_table(
+            ["K", "pre-update mean", "post-update mean", "95 % band low", "95 % band high"],
+            [
+                [str(k), fmt(p), fmt(m)] + _band_cells(d["post_band_low"], d["post_band_high"], j)
+                for j, (k, p, m) in enumerate(zip(data["rollout_counts"], d["pre_mean"], d["post_mean"], strict=True))
+            ],
+        )
+        lines.append("")
+    return lines

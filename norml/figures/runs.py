@@ -1,0 +1,188 @@
+"""Finding and reading run directories: a run is config.json ({"config": {...}}) and metrics.jsonl.
+
+The seeds of an (env, algo) group are its runs. Checkpoints are read here too, with their
+errors turned into FiguresError.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from norml.algorithms import ALGORITHMS
+from norml.config import ConfigError, TrainConfig
+from norml.errors import NormlError
+
+ALGO_ORDER = ("norml", "maml-laf", "maml-offset", "maml", "dr")
+
+
+class FiguresError(NormlError, ValueError):
+    """Runs that cannot be found or read, or an unusable output directory; one line."""
+
+
+@dataclass
+class Run:
+    path: Path
+    config: TrainConfig
+    metrics: list[dict] = field(default_factory=list)
+
+    @property
+    def env(self) -> str:
+        return self.config.env
+
+    @property
+    def algo(self) -> str:
+        return self.config.algo
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
+
+    @property
+    def label(self) -> str:
+        return f"{self.algo} seed {self.seed}"
+
+
+def paper_name(algo: str) -> str:
+    return ALGORITHMS[algo].paper_name if algo in ALGORITHMS else algo
+
+
+def _algo_key(algo: str) -> tuple:
+    return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), algo)
+
+
+def load_run(path: str | Path) -> Run:
+    """A run directory's config and metrics rows; FiguresError if it cannot be read."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "config.json").read_text())
+    except OSError as exc:
+        raise FiguresError(f"run {str(path)!r}: cannot read config.json ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise FiguresError(f"run {str(path)!r}: config.json is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise FiguresError(f'run {str(path)!r}: config.json has no "config" object')
+    try:
+        config = TrainConfig.from_dict(meta["config"])
+    except (ConfigError, ValueError) as exc:
+        raise FiguresError(f"run {str(path)!r}: config.json holds an invalid config ({exc})") from None
+    metrics_path = path / "metrics.jsonl"
+    try:
+        lines = metrics_path.read_text().splitlines()
+    except OSError as exc:
+        raise FiguresError(f"run {str(path)!r}: cannot read metrics.jsonl ({exc.strerror})") from None
+    rows = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break  # a last line cut by a crash: the rows before it stand
+            raise FiguresError(f"run {str(path)!r}: metrics.jsonl line {number} is not valid JSON") from None
+        if not isinstance(row, dict) or not isinstance(row.get("iteration"), int):
+            raise FiguresError(f'run {str(path)!r}: metrics.jsonl line {number} has no integer "iteration"')
+        rows.append(row)
+    return Run(path, config, rows)
+
+
+def _is_run(path: Path) -> bool:
+    return (path / "config.json").is_file()
+
+
+def _runs_below(root: Path) -> list[Path]:
+    """The runs one or two levels below the folder `root`, sorted by path at each level."""
+    below = []
+    for child in sorted(p for p in root.iterdir() if p.is_dir()):
+        if _is_run(child):
+            below.append(child)
+        else:
+            below.extend(sorted(g for g in child.iterdir() if g.is_dir() and _is_run(g)))
+    return below
+
+
+def find_runs(paths: list[str | Path]) -> list[Run]:
+    """Runs named directly, or found one or two levels below the given folders."""
+    found: list[Path] = []
+    for given in paths:
+        root = Path(given)
+        if not root.exists():
+            raise FiguresError(f"{str(root)!r} does not exist")
+        if not root.is_dir():
+            raise FiguresError(f"{str(root)!r} is not a directory")
+        if _is_run(root):
+            found.append(root)
+            continue
+        below = _runs_below(root)
+        if not below:
+            raise FiguresError(f"no runs found in {str(root)!r} (no config.json in it or one or two levels below)")
+        found.extend(below)
+    seen, runs = set(), []
+    for path in found:
+        key = path.resolve()
+        if key not in seen:
+            seen.add(key)
+            runs.append(load_run(path))
+    if not runs:
+        raise FiguresError("no runs found")
+    return runs
+
+
+def group_runs(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
+    """(env, algo) -> its runs (the seeds), sorted by seed."""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.env, run.algo), []).append(run)
+    return {
+        k: sorted(v, key=lambda r: (r.seed, str(r.path)))
+        for k, v in sorted(groups.items(), key=lambda kv: (kv[0][0], _algo_key(kv[0][1])))
+    }
+
+
+def by_env(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
+    """env -> algo -> its runs, envs sorted by name and algorithms in ALGO_ORDER."""
+    groups = group_runs(runs)
+    envs = sorted({env for env, _ in groups})
+    return {env: {algo: rs for (e, algo), rs in groups.items() if e == env} for env in envs}
+
+
+# ---------------------------------------------------------------------------------- checkpoints
+def load_checkpoint(run: Run, step: int | None = None):
+    """(TrainState, iteration) of a checkpoint (the latest by default); FiguresError if damaged."""
+    from norml.training import checkpoint
+
+    try:
+        path = (
+            checkpoint.latest_dir(run.path)
+            if step is None
+            else run.path / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step)
+        )
+        state, _ = checkpoint.load(path, run.config)
+    except checkpoint.CheckpointError as exc:
+        raise FiguresError(str(exc)) from None
+    return state, int(state.iteration)
+
+
+def has_checkpoint(run: Run) -> bool:
+    from norml.training import checkpoint
+
+    return (run.path / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file()
+
+
+def available_checkpoints(run: Run) -> list[int]:
+    """The iterations of the run's kept checkpoints, in order."""
+    from norml.training import checkpoint
+
+    return checkpoint.available(run.path)
+
+
+def first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...]) -> dict[str, Run]:
+    """algo -> its first run (the lowest seed) that has a checkpoint, for the algos that have one."""
+    chosen: dict[str, Run] = {}
+    for algo in algos:
+        with_checkpoint = [r for r in groups.get(algo, []) if has_checkpoint(r)]
+        if with_checkpoint:
+            chosen[algo] = with_checkpoint[0]
+    return chosen
