@@ -33,8 +33,14 @@ from norml.envs.mujoco_backends import (  # noqa: F401  (re-exported: the cheeta
     numpy_to_f64_bits,
     resolve_backend,
 )
-from norml.envs.mujoco_robot import MujocoRobot, RobotSpec, RobotState, Transition, UniformNormalNoise
-from norml.envs.mujoco_robot import _gymnasium_asset as _asset
+from norml.envs.mujoco_robot import (
+    MujocoRobot,
+    RobotSpec,
+    RobotState,
+    Transition,
+    UniformNormalNoise,
+    gymnasium_asset,
+)
 from norml.envs.perturbations import ActuatorPermutation, PermutationParams, PerturbedEnv
 
 FRAME_SKIP = 5
@@ -54,7 +60,7 @@ PITCH = 2  # qpos index of the root's rotation about y
 
 def model_path() -> str:
     """gymnasium's half_cheetah.xml (found without importing gymnasium or MuJoCo)."""
-    return _asset("half_cheetah.xml")
+    return gymnasium_asset("half_cheetah.xml")()
 
 
 def observation(qpos, qvel):
