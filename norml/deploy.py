@@ -17,12 +17,16 @@ sees t / H), so for `maml`/`maml-offset` pass the episodes as [K, H, ...].
 Which algorithms take rewards: `norml` and `maml-laf` adapt from (s, a, s') only and refuse
 `rewards=` (they would have no effect); `maml` and `maml-offset` require `rewards=`; `dr` does not
 adapt: `adapt` returns its meta-policy.
+
+`read_transitions("log.npz")` reads such arrays from an .npz file, as `norml adapt --transitions`
+does: `agent.adapt(**read_transitions("log.npz"))`.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import zipfile
 from pathlib import Path
 from typing import Any, cast
 
@@ -259,6 +263,51 @@ def _host(array: np.ndarray) -> jax.Array:
     """A numpy array where the containers (Transitions, Batch) declare jax.Array: deploy keeps them
     on the host, and the jitted adaptation step takes numpy arrays as they are."""
     return cast(jax.Array, array)
+
+
+TRANSITION_KEYS = ("observations", "actions", "next_observations")  # the arrays a transitions file must hold
+OPTIONAL_KEYS = ("rewards", "valid")  # the arrays it may hold besides
+
+
+def read_transitions(path: str | Path) -> dict[str, np.ndarray]:
+    """The named arrays of a transitions file, as keyword arguments of `Agent.adapt`.
+
+    `path` is an .npz archive (`np.savez`) of plain arrays: `observations` [N, obs] (physical
+    units), `actions` [N, act] and `next_observations` [N, obs], or all three episode-shaped
+    [K, H, ...]; optionally `valid` ([N] or [K, H]: False after an episode ended) and `rewards`
+    (shaped like `valid`; required by maml and maml-offset, refused by norml and maml-laf). Returns
+    {name: array} for exactly the names in the file, the arrays as stored: their shapes, dtypes and
+    values are checked by `Agent.adapt`. Raises DeployError for a missing or unreadable file, a
+    single .npy array, pickled objects, a missing array of TRANSITION_KEYS or an unknown name.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DeployError(f"transitions file {str(path)!r} does not exist")
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not hasattr(data, "files"):  # an .npy file: one array, not a context manager
+            raise DeployError(
+                f"transitions file {str(path)!r} is a single .npy array, not an .npz archive of named arrays"
+            )
+        with data:
+            names = list(data.files)
+            missing = [k for k in TRANSITION_KEYS if k not in names]
+            if missing:
+                raise DeployError(
+                    f"transitions file {str(path)!r} lacks {', '.join(missing)} "
+                    f"(needs {', '.join(TRANSITION_KEYS)}; optional {', '.join(OPTIONAL_KEYS)})"
+                )
+            extra = [k for k in names if k not in TRANSITION_KEYS + OPTIONAL_KEYS]
+            if extra:
+                raise DeployError(
+                    f"transitions file {str(path)!r} has unknown arrays {', '.join(extra)} "
+                    f"(allowed: {', '.join(TRANSITION_KEYS + OPTIONAL_KEYS)})"
+                )
+            return {k: data[k] for k in names}
+    except DeployError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DeployError(f"transitions file {str(path)!r} is not a readable .npz of plain arrays ({exc})") from None
 
 
 # ---------------------------------------------------------------------------------- the agent

@@ -10,7 +10,7 @@ import pytest
 
 import norml
 from norml.cli import main
-from norml.deploy import AdaptedPolicy, Agent, DeployError
+from norml.deploy import AdaptedPolicy, Agent, DeployError, read_transitions
 from norml.learner import MetaLearner
 from norml.training import train
 
@@ -139,6 +139,22 @@ def test_bad_inputs_are_clear_errors_naming_the_argument(fresh_agent):
         agent.policy.act(np.zeros(3))
     with pytest.raises(ValueError, match="observation has non-finite"):
         agent.policy.act(np.array([0.0, np.nan]))
+
+
+def test_read_transitions_returns_the_file_s_arrays_for_adapt(tmp_path, fresh_agent):
+    obs, act, nxt = recorded(6)
+    valid = np.array([True] * 5 + [False])
+    np.savez(tmp_path / "log.npz", observations=obs, actions=act, next_observations=nxt, valid=valid)
+    arrays = read_transitions(tmp_path / "log.npz")
+    assert sorted(arrays) == ["actions", "next_observations", "observations", "valid"]
+    for name, expected in (("observations", obs), ("actions", act), ("next_observations", nxt), ("valid", valid)):
+        np.testing.assert_array_equal(arrays[name], expected)
+        assert arrays[name].dtype == expected.dtype  # as stored: adapt checks and converts
+    agent = fresh_agent()
+    assert_trees_equal(agent.adapt(**arrays).params, agent.adapt(obs, act, nxt, valid=valid).params)
+    np.save(tmp_path / "one.npy", obs)
+    with pytest.raises(DeployError, match="is a single .npy array"):
+        read_transitions(tmp_path / "one.npy")
 
 
 def test_adapted_policy_save_load_round_trip_and_refusals(tmp_path, fresh_agent):

@@ -7,9 +7,6 @@ from pathlib import Path
 
 from norml.cli.common import CliError, require_positive
 
-TRANSITION_KEYS = ("observations", "actions", "next_observations")
-OPTIONAL_KEYS = ("rewards", "valid")
-
 # --env name -> (Gymnasium id, task kwarg, fixed kwargs, what --task means)
 GYM_ENVS = {
     "point-shaped": ("norml/MovePoint-v0", "rotation", {"sparse": False}, "action rotation in radians"),
@@ -70,45 +67,8 @@ def add_parsers(sub) -> None:
     rollout.set_defaults(func=run_rollout)
 
 
-def read_transitions(path: str | Path) -> dict:
-    """The arrays of a transitions file, refusing anything that is not plain arrays."""
-    import zipfile
-
-    import numpy as np
-
-    from norml.deploy import DeployError
-
-    path = Path(path)
-    if not path.is_file():
-        raise DeployError(f"transitions file {str(path)!r} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if not hasattr(data, "files"):
-                raise DeployError(
-                    f"transitions file {str(path)!r} is a single .npy array, not an .npz archive of named arrays"
-                )
-            names = list(data.files)
-            missing = [k for k in TRANSITION_KEYS if k not in names]
-            if missing:
-                raise DeployError(
-                    f"transitions file {str(path)!r} lacks {', '.join(missing)} "
-                    f"(needs {', '.join(TRANSITION_KEYS)}; optional {', '.join(OPTIONAL_KEYS)})"
-                )
-            extra = [k for k in names if k not in TRANSITION_KEYS + OPTIONAL_KEYS]
-            if extra:
-                raise DeployError(
-                    f"transitions file {str(path)!r} has unknown arrays {', '.join(extra)} "
-                    f"(allowed: {', '.join(TRANSITION_KEYS + OPTIONAL_KEYS)})"
-                )
-            return {k: data[k] for k in names}
-    except DeployError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise DeployError(f"transitions file {str(path)!r} is not a readable .npz of plain arrays ({exc})") from None
-
-
 def run_adapt(args) -> int:
-    from norml.deploy import AdaptedPolicy, Agent, is_policy_dir, load
+    from norml.deploy import AdaptedPolicy, Agent, is_policy_dir, load, read_transitions
 
     out = Path(args.out)
     if out.exists() and not args.force:
