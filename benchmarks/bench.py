@@ -28,7 +28,7 @@ import jax
 from norml.algorithms import ALGORITHM_NAMES
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
-from norml.training.train import make_chunk_runner
+from norml.training.train import init_states, make_chunk_runner
 
 
 def _best_of(fn, repeats: int) -> float:
@@ -43,7 +43,7 @@ def _best_of(fn, repeats: int) -> float:
 def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict | None = None) -> dict:
     config = resolve_config(env, algo, overrides={"iterations_per_call": iterations, **(overrides or {})})
     learner = MetaLearner.from_config(config)
-    state = jax.jit(learner.init)(jax.random.key(0))
+    state = init_states(learner, [0])  # one run: a leading seed axis of one
     runner = make_chunk_runner(learner, state)
     start = time.perf_counter()
     compiled = runner.lower(state, iterations).compile()
@@ -53,7 +53,8 @@ def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict 
     valid_steps = float(metrics["env_steps"][:iterations].sum()) / iterations
 
     tasks = learner.env.sample_tasks(jax.random.key(1), config.num_tasks)
-    rollout = jax.jit(lambda key: learner.sample(state.params["policy"], tasks, key, per_task_params=False))
+    theta = jax.tree_util.tree_map(lambda x: x[0], state.params["policy"])
+    rollout = jax.jit(lambda key: learner.sample(theta, tasks, key, per_task_params=False))
     jax.block_until_ready(rollout(jax.random.key(2)))
     rollout_seconds = _best_of(lambda: rollout(jax.random.key(3)), max(1, repeats))
 
@@ -89,11 +90,11 @@ def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats:
     """Seconds per iteration of `num_seeds` vmapped seeds beside one seed, in the same run."""
     config = resolve_config(env, algo, overrides={"iterations_per_call": iterations})
     learner = MetaLearner.from_config(config)
-    single = jax.jit(learner.init)(jax.random.key(0))
-    stacked = jax.jit(jax.vmap(learner.init))(jax.numpy.stack([jax.random.key(s) for s in range(num_seeds)]))
+    single = init_states(learner, [0])
+    stacked = init_states(learner, list(range(num_seeds)))
     times = {}
-    for name, state, axis in (("single", single, False), ("vmapped", stacked, True)):
-        compiled = make_chunk_runner(learner, state, seeds_axis=axis).lower(state, iterations).compile()
+    for name, state in (("single", single), ("vmapped", stacked)):
+        compiled = make_chunk_runner(learner, state).lower(state, iterations).compile()
         jax.block_until_ready(compiled(state, iterations))
         times[name] = _best_of(functools.partial(compiled, state, iterations), repeats) / iterations
     return {

@@ -81,7 +81,7 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
 
     _, result = uninterrupted
     learner = MetaLearner.from_config(small_config(SMALL))
-    row = make_evaluator(learner)(result.state)[0]
+    row = make_evaluator(learner)(jax.tree_util.tree_map(lambda x: x[None], result.state))[0]
     key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(result.state.iteration))
     out = jax.device_get(
         jax.jit(lambda p, k: learner.evaluate(p, learner.env.heldout_tasks(3), k))(result.state.params, key)

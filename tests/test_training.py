@@ -124,7 +124,7 @@ def test_training_program_calls_no_lapack_kernel(env, algo):
     config = resolve_config(env, algo, overrides={"num_tasks": 2, "rollouts_per_task": 2, "horizon": 5})
     learner = MetaLearner.from_config(config)
     state = jax.vmap(learner.init)(jax.numpy.stack([jax.random.key(0), jax.random.key(1)]))
-    text = make_chunk_runner(learner, state, seeds_axis=True).lower(state, 1).as_text()
+    text = make_chunk_runner(learner, state).lower(state, 1).as_text()
     assert "func.func" in text and "lapack" not in text.lower()
 
 

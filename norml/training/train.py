@@ -72,16 +72,27 @@ class TrainResult:
         return float(np.mean(values)) if values else float("nan")
 
 
-def make_chunk_runner(
-    learner: MetaLearner, state: TrainState, seeds_axis: bool = False
-) -> Callable[[TrainState, int], tuple]:
-    """A jitted (state, n) -> (state, metrics[chunk]) running n <= chunk iterations.
+def make_chunk_runner(learner: MetaLearner, state: TrainState) -> Callable[[TrainState, int], tuple]:
+    """A jitted (state, n) -> (state, metrics[chunk, seed]) running n <= chunk iterations.
 
-    With `seeds_axis` the state carries a leading seed axis and every iteration is vmapped over
-    it: several seeds train in one compiled program.
+    `state` carries a leading seed axis and every iteration is vmapped over it: one run is the
+    one-seed case, several seeds train in one compiled program. One seed loops over the squeezed
+    state (see `over_seeds`), so its program is the plain, unbatched one.
     """
     chunk = learner.config.iterations_per_call
-    step = jax.vmap(learner.iteration) if seeds_axis else learner.iteration
+    if int(state.iteration.shape[0]) > 1:
+        return jax.jit(_chunk_loop(jax.vmap(learner.iteration), state, chunk), compiler_options=_compiler_options())
+    loop = _chunk_loop(learner.iteration, _seed_state(state, 0), chunk)
+
+    def run(state, n):
+        state, buffers = loop(_seed_state(state, 0), n)
+        return jax.tree_util.tree_map(lambda x: x[None], state), jax.tree_util.tree_map(lambda b: b[:, None], buffers)
+
+    return jax.jit(run, compiler_options=_compiler_options())
+
+
+def _chunk_loop(step: Callable, state: TrainState, chunk: int) -> Callable[[TrainState, int], tuple]:
+    """(state, n) -> (state, metrics[chunk, ...]): `step` n times in a fori_loop, metrics buffered."""
     metric_shapes = jax.eval_shape(step, state)[1]
 
     def run(state, n):
@@ -94,7 +105,26 @@ def make_chunk_runner(
 
         return jax.lax.fori_loop(0, n, body, (state, buffers))
 
-    return jax.jit(run, compiler_options=_compiler_options())
+    return run
+
+
+def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple | int = 0) -> Callable:
+    """`fn` mapped over a leading seed axis of its (in_axes-0) arguments and of its outputs.
+
+    One seed runs `fn` itself on the squeezed arguments: XLA compiles a batch of one
+    differently (other rounding), and a one-seed run must give the bits of a plain run.
+    """
+    if num_seeds > 1:
+        return jax.vmap(fn, in_axes=in_axes)
+
+    def single(*args):
+        axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
+        squeezed = [
+            a if axis is None else jax.tree_util.tree_map(lambda x: x[0], a) for a, axis in zip(args, axes, strict=True)
+        ]
+        return jax.tree_util.tree_map(lambda x: x[None], fn(*squeezed))
+
+    return single
 
 
 def _compiler_options() -> dict | None:
@@ -155,27 +185,22 @@ def _boundaries(config: TrainConfig, done: int) -> int:
     return end
 
 
-def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[TrainState], list[dict]]:
+def make_evaluator(learner: MetaLearner, num_seeds: int = 1) -> Callable[[TrainState], list[dict]]:
     """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation.
 
-    Returns one dict per seed (one in all without `seeds_axis`); every seed sees the same tasks.
+    Takes a state with a leading seed axis; returns one dict per seed (every seed sees the same tasks).
     """
     tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
 
     def evaluate_params(params, key):
         return learner.evaluate(params, tasks, key)
 
-    run = jax.jit(
-        jax.vmap(evaluate_params, in_axes=(0, None)) if seeds_axis else evaluate_params,
-        compiler_options=_compiler_options(),
-    )
+    run = jax.jit(over_seeds(evaluate_params, num_seeds, in_axes=(0, None)), compiler_options=_compiler_options())
 
     def evaluate(state: TrainState) -> list[dict]:
-        iteration = int(state.iteration[0] if seeds_axis else state.iteration)
+        iteration = int(state.iteration[0])
         out = jax.device_get(run(state.params, jax.random.fold_in(jax.random.key(EVAL_SEED), iteration)))
-        per_seed = (
-            [out] if not seeds_axis else [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
-        )
+        per_seed = [{k: v[i] for k, v in out.items()} for i in range(len(out["pre_returns"]))]
         results = []
         for o in per_seed:
             pre, pre_hw = per_task_mean_and_ci(o["pre_returns"])  # [tasks, episodes]: CI over task means
@@ -193,22 +218,27 @@ def make_evaluator(learner: MetaLearner, seeds_axis: bool = False) -> Callable[[
     return evaluate
 
 
+def init_states(learner: MetaLearner, seeds: list[int]) -> TrainState:
+    """The initial states of `seeds`, stacked on a leading seed axis (one compile, not ~100 eager ops)."""
+    return jax.jit(over_seeds(learner.init, len(seeds)))(jnp.stack([jax.random.key(s) for s in seeds]))
+
+
 def iterate_training(
-    config: TrainConfig, state: TrainState | None = None, num_seeds: int | None = None
+    config: TrainConfig, state: TrainState | None = None
 ) -> Iterator[tuple[TrainState, list[list[dict]], float]]:
     """Yields (state, rows of the chunk per seed, seconds of the chunk) chunk by chunk.
 
-    `num_seeds=None`: one run, `state` from config.seed unless given. Otherwise `state` is
-    required and stacked over seeds (leading axis), and one program trains them all.
+    `state` carries a leading seed axis (one entry per seed); None starts config.seed alone.
+    One program trains all seeds.
     """
     learner = MetaLearner.from_config(config)
     if state is None:
-        state = jax.jit(learner.init)(jax.random.key(config.seed))  # one compile, not ~100 eager ops
-    seeds_axis = num_seeds is not None
-    runner = make_chunk_runner(learner, state, seeds_axis)
-    evaluate = make_evaluator(learner, seeds_axis) if config.eval_every > 0 else None
+        state = init_states(learner, [config.seed])
+    num_seeds = int(state.iteration.shape[0])
+    runner = make_chunk_runner(learner, state)
+    evaluate = make_evaluator(learner, num_seeds) if config.eval_every > 0 else None
     profile = make_profiler(learner) if config.profile_every > 0 else None
-    done = int(state.iteration[0] if seeds_axis else state.iteration)
+    done = int(state.iteration[0])
     while done < config.iterations:
         end = _boundaries(config, done)
         start = time.perf_counter()
@@ -216,18 +246,15 @@ def iterate_training(
         host = jax.device_get(buffers)
         per_iteration = (time.perf_counter() - start) / (end - done)
         runs = []
-        for seed_index in range(num_seeds or 1):
-            rows = [
-                {k: (v[i, seed_index] if seeds_axis else v[i]).item() for k, v in host.items()}
-                for i in range(end - done)
-            ]
+        for seed_index in range(num_seeds):
+            rows = [{k: v[i, seed_index].item() for k, v in host.items()} for i in range(end - done)]
             for i, row in enumerate(rows):
                 row["iteration"] = done + i + 1
                 row["time_per_iteration"] = per_iteration
             runs.append(rows)
         done = end
         if profile is not None and done % config.profile_every == 0:
-            timing = profile(_seed_state(state, 0) if seeds_axis else state)
+            timing = profile(_seed_state(state, 0))
             for rows in runs:
                 rows[-1].update(timing)
         if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
@@ -329,15 +356,16 @@ def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, see
     )
 
 
-def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list[_RunLog], seeds_axis: bool, on_chunk):
-    """The shared loop of `train` and `train_seeds`; returns (final state, compile seconds, wall seconds)."""
+def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list[_RunLog], several: bool, on_chunk):
+    """The loop over compiled chunks; returns (final state, compile seconds, wall seconds).
+
+    `several`: a `train_seeds` run (errors name the seed; `on_chunk` gets every seed's rows).
+    """
     start = time.perf_counter()
     compile_seconds = 0.0
     state = states
     try:
-        for chunk_index, (state, runs, seconds) in enumerate(
-            iterate_training(configs[0], states, len(configs) if seeds_axis else None)
-        ):
+        for chunk_index, (state, runs, seconds) in enumerate(iterate_training(configs[0], states)):
             if chunk_index == 0:
                 compile_seconds = seconds  # the first call compiles (and runs one chunk)
             elapsed = time.perf_counter() - start
@@ -347,15 +375,32 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
                 log.write(rows if cut is None else rows[:cut], elapsed)  # seeds stay aligned
             if cut is not None:
                 i, bad = next((i, b) for i, b in enumerate(bads) if b is not None and b[0] == cut)
-                raise _nonfinite_error(bad, runs[i][cut]["iteration"], outs[i], configs[i].seed if seeds_axis else None)
+                raise _nonfinite_error(bad, runs[i][cut]["iteration"], outs[i], configs[i].seed if several else None)
             for i, log in enumerate(logs):
-                log.checkpoint(_seed_state(state, i) if seeds_axis else state)
+                log.checkpoint(_seed_state(state, i))
             if on_chunk is not None:
-                on_chunk(runs if seeds_axis else runs[0])
+                on_chunk(runs if several else runs[0])
     finally:
         for log in logs:
             log.close()
     return state, compile_seconds, time.perf_counter() - start
+
+
+def _train(
+    configs: list[TrainConfig], outs: list[Path | None], force: bool, resume: bool, on_chunk, several: bool
+) -> list[TrainResult]:
+    """Train the runs `configs` (which differ in their seed only) in one vmapped program."""
+    opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs, strict=True)]
+    if resume:
+        states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
+    else:
+        states = init_states(MetaLearner.from_config(configs[0]), [c.seed for c in configs])
+    logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened, strict=True)]
+    state, compile_seconds, wall = _run(configs, outs, states, logs, several, on_chunk)
+    return [
+        TrainResult(o, _seed_state(state, i), log.metrics, compile_seconds, wall)
+        for i, (o, log) in enumerate(zip(outs, logs, strict=True))
+    ]
 
 
 def train(
@@ -368,13 +413,11 @@ def train(
     """Train `config`; with `out_dir`, write config.json, metrics.jsonl and checkpoints there.
 
     With `resume`, continue the run in `out_dir` from its latest checkpoint: metrics rows after
-    the checkpoint are dropped and redone, so the result equals an uninterrupted run's.
+    the checkpoint are dropped and redone, so the result equals an uninterrupted run's. The
+    one-seed case of `train_seeds`, with the run directory `out_dir` itself.
     """
     out = Path(out_dir) if out_dir is not None else None
-    state, kept = _open_run(out, config, force, resume)
-    log = _RunLog(out, config, kept, append=resume)
-    state, compile_seconds, wall = _run([config], [out], state, [log], False, on_chunk)
-    return TrainResult(out, state, log.metrics, compile_seconds, wall)
+    return _train([config], [out], force, resume, on_chunk, several=False)[0]
 
 
 def seed_dir(out_dir: str | Path, seed: int) -> Path:
@@ -407,19 +450,7 @@ def train_seeds(
         step = checkpoint.step_name(max(common))
         for o in dirs:  # point every seed at the common step, so each resumes from the same iteration
             checkpoint.set_latest(o, step)
-    opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs, strict=True)]
-    learner = MetaLearner.from_config(config)
-    init = jax.jit(jax.vmap(learner.init))
-    if resume:
-        states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
-    else:
-        states = init(jnp.stack([jax.random.key(s) for s in seeds]))
-    logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened, strict=True)]
-    state, compile_seconds, wall = _run(configs, outs, states, logs, True, on_chunk)
-    return [
-        TrainResult(o, _seed_state(state, i), log.metrics, compile_seconds, wall)
-        for i, (o, log) in enumerate(zip(outs, logs, strict=True))
-    ]
+    return _train(configs, outs, force, resume, on_chunk, several=True)
 
 
 def train_runs(
