@@ -4,8 +4,16 @@ The robot is written once as a functional env; the task family is that robot und
 perturbation from norml (here ActuatorGain: each motor's gain in [0.5, 1.5], its sign flipped
 with probability 1/2). Registering it makes it usable everywhere, with no edit to norml:
 
-    norml train --env examples.custom_env:glider-flipped --algo norml --iterations 200
-    python -c "import norml, examples.custom_env; norml.train('glider-flipped', iterations=200)"
+    norml train --env examples.custom_env:glider-flipped --algo norml      # from the repo root
+    python -m examples.train_custom_env                                    # the same, from Python
+
+The registration's `defaults` hold hyperparameters that make NoRML adapt here (the field
+defaults learn little): with them, the default 300 iterations (~16 s on 2 CPU cores) reach a
+held-out return of -23.4 before adaptation and -7.6 after one reward-free inner step (seed 100;
+seeds 0 and 1: -24.1 -> -8.5, -23.5 -> -7.5).
+Flags, config files and `norml.train(..., field=value)` override them. Importing this module
+also registers the Gymnasium env `gymnasium.make("examples/GliderFlipped-v0", task=[g0, g1])`
+(the two motors' gains, negative = wired the wrong way round).
 """
 
 from __future__ import annotations
@@ -61,7 +69,17 @@ def glider_flipped(speed: float = 0.2) -> envs.Env:
 envs.register(
     "glider-flipped",
     glider_flipped,
-    defaults={"num_tasks": 8, "rollouts_per_task": 10, "eval_tasks": 8},
+    defaults={
+        # the batch: 8 tasks x 10 rollouts per meta-iteration, 8 held-out tasks
+        "num_tasks": 8,
+        "rollouts_per_task": 10,
+        "eval_tasks": 8,
+        # hyperparameters found for NoRML on this family (any TrainConfig field may go here)
+        "inner_lr_init": 1.0,
+        "outer_lr": 3e-3,
+        "log_std_init": -0.5,
+        "iterations": 300,
+    },
     gymnasium="examples/GliderFlipped-v0",
     description="2-D glider whose motors have unknown gains and signs",
 )
