@@ -237,7 +237,7 @@ def test_console_entry_point_runs_as_a_module():
         timeout=120,
     )
     assert proc.returncode == 2
-    names = ", ".join(__import__("norml.envs", fromlist=["ENV_NAMES"]).ENV_NAMES)
+    names = ", ".join(__import__("norml.envs", fromlist=["names"]).names())
     assert proc.stderr.strip() == f"norml: error: unknown env 'nowhere'; choose one of: {names} (or MODULE:NAME)"
     assert "Traceback" not in proc.stderr
 

@@ -30,9 +30,9 @@ class Parser(argparse.ArgumentParser):
 
 
 def env_names() -> tuple[str, ...]:
-    from norml.envs import ENV_NAMES
+    from norml import envs
 
-    return ENV_NAMES
+    return envs.names()
 
 
 def overview() -> str:

@@ -7,13 +7,13 @@ from pathlib import Path
 
 from norml.cli.common import CliError, require_positive
 
-# --env name -> (Gymnasium id, task kwarg, fixed kwargs, what --task means)
-GYM_ENVS = {
-    "point-shaped": ("norml/MovePoint-v0", "rotation", {"sparse": False}, "action rotation in radians"),
-    "point-sparse": ("norml/MovePoint-v0", "rotation", {"sparse": True}, "action rotation in radians"),
-    "cartpole-sensor": ("norml/CartpoleSensorBias-v0", "bias", {}, "pole-angle sensor bias in radians"),
-    "halfcheetah-motor": ("norml/HalfCheetahMotor-v0", "swap", {}, "1 = thigh motors swapped, 0 = not"),
-}
+
+def _gymnasium_envs() -> str:
+    """`name (--task: meaning)` for every registered env with a Gymnasium id."""
+    from norml import envs
+
+    shown = [(n, envs.spec(n).gymnasium) for n in envs.names()]
+    return "; ".join(f"{name} (--task: {gym.task_meaning})" for name, gym in shown if gym is not None)
 
 
 def add_parsers(sub) -> None:
@@ -46,10 +46,11 @@ def add_parsers(sub) -> None:
     rollout.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
     rollout.add_argument(
         "--env",
-        help="env (default: the policy's): "
-        + "; ".join(f"{name} (--task: {meaning})" for name, (_, _, _, meaning) in GYM_ENVS.items()),
+        help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
     )
-    rollout.add_argument("--task", required=True, metavar="VALUE", help="the task, in the env's units")
+    rollout.add_argument(
+        "--task", required=True, metavar="VALUE", help="the task in the env's units: V, or V1,V2,... for several"
+    )
     rollout.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes (default 5)")
     rollout.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
     rollout.add_argument(
@@ -88,36 +89,51 @@ def run_adapt(args) -> int:
     return 0
 
 
-def _task_value(env_name: str, text: str):
+def _task_value(env_name: str, gym, text: str):
+    """The value of --task for `gymnasium.make`: a number (a list for the generic adapter)."""
     try:
-        value = float(text)
+        values = [float(part) for part in text.split(",")]
     except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise CliError(f"--task must be a finite number, got {text!r}")
-    if env_name == "halfcheetah-motor":
-        if value not in (0.0, 1.0):
-            raise CliError(f"--task for halfcheetah-motor is 0 (motors as built) or 1 (thighs swapped), got {text!r}")
-        return bool(value)
-    return value
+        values = [math.nan]
+    if not all(math.isfinite(v) for v in values):
+        raise CliError(f"--task must be a finite number (or numbers separated by commas), got {text!r}")
+    if gym.entry_point is None:  # the generic adapter checks the count against the env's task
+        return values
+    if len(values) != 1:
+        raise CliError(f"--task for {env_name} is one number ({gym.task_meaning}), got {text!r}")
+    if gym.task_kwarg == "swap":
+        if values[0] not in (0.0, 1.0):
+            raise CliError(f"--task for {env_name} is 0 (motors as built) or 1 (swapped), got {text!r}")
+        return bool(values[0])
+    return values[0]
 
 
 def run_rollout(args) -> int:
     import gymnasium
     import numpy as np
 
+    from norml import envs
     from norml.deploy import Agent, load
     from norml.evaluation import mean_and_half_width
 
     require_positive("--episodes", args.episodes)
-    if args.env is not None and args.env not in GYM_ENVS:
-        raise CliError(f"unknown --env {args.env!r}; choose one of: {', '.join(GYM_ENVS)}")
+    if args.env is not None:
+        envs.spec(args.env)  # an unknown env fails before the policy loads
     loaded = load(args.policy, args.checkpoint)
     policy = loaded.policy if isinstance(loaded, Agent) else loaded
     env_name = args.env or policy.config.env
-    task = _task_value(env_name, args.task)
-    gym_id, task_kwarg, fixed, _ = GYM_ENVS[env_name]
-    env = gymnasium.make(gym_id, **{task_kwarg: task}, **fixed)
+    gym = envs.spec(env_name).gymnasium
+    if gym is None:
+        raise CliError(f"env {env_name!r} has no Gymnasium id; register it with gymnasium='ns/Name-v0' to roll it out")
+    task = _task_value(env_name, gym, args.task)
+    kwargs = dict(gym.kwargs)
+    if gym.entry_point is None and env_name == policy.config.env:
+        kwargs["env_kwargs"] = policy.config.env_options  # the options the policy was trained with
+    try:
+        env = gymnasium.make(gym.id, **{gym.task_kwarg: task}, **kwargs)
+    except ValueError as exc:  # a task the env cannot take
+        raise CliError(f"--task {args.task}: {exc}") from None
+    gym_id, task_kwarg = gym.id, gym.task_kwarg
     obs_size, act_size = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)
     if (obs_size, act_size) != (policy.observation_size, policy.action_size):
         env.close()

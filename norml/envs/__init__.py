@@ -121,12 +121,6 @@ for _name, _factory, _id, _defaults, _description in (
     )
 
 
-def __getattr__(name: str):
-    if name == "ENV_NAMES":  # the registered names now; kept for old callers, use names()
-        return names()
-    raise AttributeError(f"module 'norml.envs' has no attribute {name!r}")
-
-
 __all__ = [
     "FIGURE_KINDS",
     "ActionLinearMap",

@@ -34,7 +34,7 @@ def task_from_values(env: Env, values: Sequence[float] | float | None) -> Task:
     leaves, treedef = jax.tree_util.tree_flatten(template)
     sizes = [int(np.size(leaf)) for leaf in leaves]
     if flat.size != sum(sizes):
-        raise ValueError(f"env {env.name!r} takes a task of {sum(sizes)} value(s), got {flat.size}: {list(flat)}")
+        raise ValueError(f"env {env.name!r} takes a task of {sum(sizes)} value(s), got {flat.size}: {flat.tolist()}")
     out, start = [], 0
     for leaf, size in zip(leaves, sizes, strict=True):
         out.append(jnp.asarray(flat[start : start + size].reshape(np.shape(leaf)), jnp.asarray(leaf).dtype))

@@ -89,7 +89,7 @@ def make_figures(
             if selection is None:
                 continue
             supported = True
-            name = f"{spec.name}_{env}"
+            name = f"{spec.name}_{env.rpartition(':')[2]}"  # MODULE:NAME -> a file name without ':'
             report += selection.notes
             if selection.skip is not None:
                 skipped.append(f"{name}: {selection.skip}")
