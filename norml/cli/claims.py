@@ -1,4 +1,4 @@
-"""`norml claims`: the paper's section-6 claims checked on committed results (see norml/claims.py)."""
+"""`norml claims`: the paper's section-6 claims checked on committed results (see norml/claims/)."""
 
 from __future__ import annotations
 

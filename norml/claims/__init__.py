@@ -1,0 +1,57 @@
+"""The paper's section-6 claims, each checked on the committed experiment results.
+
+`claims_table(results)` reads `results/<experiment>/` (the run directories of `norml experiment
+NAME --out results/NAME`, and the figure data its `figures/` folder holds) and returns one
+`Verdict` per claim: what the paper reports, what norml measured (IQM, 95 % stratified-bootstrap
+CI, seeds, setting) and whether the claim holds. `norml claims results/ --readme README.md`
+writes the table between the README's claims markers.
+
+Decision rules (fixed before looking at the results):
+- "X ends above Y": the 95 % CI of P(X > Y) over seeds' final held-out returns lies above 0.5;
+  below 0.5 means the reverse holds; otherwise inconclusive.
+- "X converges faster than Y": the same on each seed's first evaluation that reaches the solve
+  threshold (a seed that never reaches it counts as after the last evaluation).
+- "solves" / "cannot solve": the fraction of seeds whose final held-out return reaches the env's
+  solve threshold (norml.seed_summary.SOLVE_THRESHOLDS).
+
+Layout: norml/claims/measure.py reads the results and measures (`Results`, `finals`, `compare`,
+...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the README table.
+"""
+
+from norml.claims.measure import (
+    BEGIN,
+    END,
+    FAILS,
+    HOLDS,
+    INCONCLUSIVE,
+    NOT_RUN,
+    Results,
+    Verdict,
+    compare,
+    describe,
+    finals,
+    finished,
+    first_solved,
+)
+from norml.claims.table import CLAIMS, Check, claims_table, markdown, write_readme_section
+
+__all__ = [
+    "BEGIN",
+    "CLAIMS",
+    "END",
+    "FAILS",
+    "HOLDS",
+    "INCONCLUSIVE",
+    "NOT_RUN",
+    "Check",
+    "Results",
+    "Verdict",
+    "claims_table",
+    "compare",
+    "describe",
+    "finals",
+    "finished",
+    "first_solved",
+    "markdown",
+    "write_readme_section",
+]
