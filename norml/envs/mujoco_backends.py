@@ -23,6 +23,7 @@ import functools
 import re
 import threading
 import warnings
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -129,6 +130,7 @@ def _field_shapes(spec: ModelSpec) -> list[tuple[int, ...]]:
     return [tuple(getattr(data, name).shape) for name in spec.fields]
 
 
+@dataclass(frozen=True)
 class MujocoBatchBackend:
     """C MuJoCo via mujoco.batch.Batch, one host call per time step for the whole batch.
 
@@ -136,27 +138,33 @@ class MujocoBatchBackend:
     applied forces, which the env sets or never uses), i.e. time, qpos, qvel, act, history,
     warmstart, plugin and plasticity state, as float64 bits. The solver warmstart is part of
     it, so trajectories are bit-identical to a plain MjData stepped with mj_step.
+
+    Equal (and hashed alike) when of the same class with the same (spec, threads).
     """
 
     name = "mujoco-batch"
 
-    def __init__(self, spec: ModelSpec, threads: int = 0):
-        self.spec = spec
-        self.threads = int(threads)
-        self._batches: dict[int, Any] = {}  # nsim -> Batch, built on first use
-        self._lock = threading.Lock()  # a Batch must not be used from two threads at once
+    spec: ModelSpec
+    threads: int = 0
+    # outside the identity (not compared, hashed or shown): nsim -> Batch, built on first use; the
+    # lock (a Batch must not be used from two threads at once); the model's sizes and env-step
+    # duration, set when `model` first loads
+    _batches: dict[int, Any] = field(init=False, default_factory=dict, compare=False, hash=False, repr=False)
+    _lock: threading.Lock = field(init=False, default_factory=threading.Lock, compare=False, hash=False, repr=False)
+    nq: int = field(init=False, compare=False, hash=False, repr=False)
+    nv: int = field(init=False, compare=False, hash=False, repr=False)
+    nu: int = field(init=False, compare=False, hash=False, repr=False)
+    dt: float = field(init=False, compare=False, hash=False, repr=False)
 
-    def __hash__(self):
-        return hash((type(self), self.spec, self.threads))
-
-    def __eq__(self, other):
-        return type(other) is type(self) and (other.spec, other.threads) == (self.spec, self.threads)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "threads", int(self.threads))
 
     @functools.cached_property
     def model(self):
         model = self.spec.load_model()
-        self.nq, self.nv, self.nu = model.nq, model.nv, model.nu
-        self.dt = self.spec.frame_skip * model.opt.timestep
+        for key, value in (("nq", model.nq), ("nv", model.nv), ("nu", model.nu)):
+            object.__setattr__(self, key, value)
+        object.__setattr__(self, "dt", self.spec.frame_skip * model.opt.timestep)
         return model
 
     @functools.cached_property
@@ -311,19 +319,18 @@ class MjxState(NamedTuple):
     qacc_warmstart: jax.Array  # the solver's initial guess, carried as C MuJoCo does
 
 
+@dataclass(frozen=True)
 class MjxBackend:
-    """MuJoCo MJX (float32) in pure JAX; the optional extra `norml[mjx]`."""
+    """MuJoCo MJX (float32) in pure JAX; the optional extra `norml[mjx]`.
+
+    Equal (and hashed alike) when of the same class with the same spec.
+    """
 
     name = "mjx"
 
-    def __init__(self, spec: ModelSpec):
-        self.spec = spec
-
-    def __hash__(self):
-        return hash((type(self), self.spec))
-
-    def __eq__(self, other):
-        return type(other) is type(self) and other.spec == self.spec
+    spec: ModelSpec
+    # the env-step duration, set when MJX first loads the model (outside the identity)
+    dt: float = field(init=False, compare=False, hash=False, repr=False)
 
     @functools.cached_property
     def _mjx(self):
@@ -332,7 +339,7 @@ class MjxBackend:
         except ImportError as exc:
             raise ImportError("sim_backend 'mjx' needs mujoco-mjx: pip install 'norml[mjx]'") from exc
         host_model = self.spec.load_model()
-        self.dt = self.spec.frame_skip * host_model.opt.timestep
+        object.__setattr__(self, "dt", self.spec.frame_skip * host_model.opt.timestep)
         model = mjx.put_model(host_model)
         return mjx, model, mjx.make_data(model)
 

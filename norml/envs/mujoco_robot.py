@@ -21,7 +21,7 @@ import functools
 import importlib.util
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import jax
@@ -147,32 +147,41 @@ class RobotState(NamedTuple):
     fields: tuple[Array, ...] = ()  # the spec's MjData fields at this state (what the next step sees as before)
 
 
+@dataclass(frozen=True, init=False, repr=False)
 class MujocoRobot(Env):
     """The robot of `spec` on `backend` ("auto", "mujoco-batch" or "mjx"); task-free (`task` is ignored).
 
-    Cheap, hashable and comparable: the backend loads MuJoCo only when a step is traced.
+    Cheap, hashable and comparable: the backend loads MuJoCo only when a step is traced. Equal
+    (and hashed alike) when of the same class with the same (spec, resolved backend name, threads).
     """
 
+    spec: RobotSpec
+    backend_name: str
+    threads: int
+    # derived from the three above (not compared, hashed or shown): the backend object
+    # (MujocoBatchBackend | MjxBackend) and the Env attributes
+    backend: Any = field(compare=False, hash=False, repr=False)
+    name: str = field(compare=False, hash=False, repr=False)
+    observation_size: int = field(compare=False, hash=False, repr=False)
+    action_size: int = field(compare=False, hash=False, repr=False)
+    horizon: int = field(compare=False, hash=False, repr=False)
+    discount: float = field(compare=False, hash=False, repr=False)
+
     def __init__(self, spec: RobotSpec, backend: str = "auto", threads: int = 0):
-        self.spec = spec
-        self.backend_name = resolve_backend(backend)
-        self.threads = int(threads)
-        self.backend: Any = make_backend(spec, self.backend_name, self.threads)  # MujocoBatchBackend | MjxBackend
-        self.name = spec.name
-        self.observation_size = spec.observation_size
-        self.action_size = spec.nu
-        self.horizon = spec.horizon
-        self.discount = spec.discount
-
-    def __hash__(self) -> int:
-        return hash((type(self), self.spec, self.backend_name, self.threads))
-
-    def __eq__(self, other) -> bool:
-        return type(other) is type(self) and (other.spec, other.backend_name, other.threads) == (
-            self.spec,
-            self.backend_name,
-            self.threads,
-        )
+        backend_name, threads = resolve_backend(backend), int(threads)
+        values = {
+            "spec": spec,
+            "backend_name": backend_name,
+            "threads": threads,
+            "backend": make_backend(spec, backend_name, threads),
+            "name": spec.name,
+            "observation_size": spec.observation_size,
+            "action_size": spec.nu,
+            "horizon": spec.horizon,
+            "discount": spec.discount,
+        }
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r}, backend={self.backend_name!r}, threads={self.threads})"
