@@ -55,11 +55,12 @@ class DeployError(NormlError, ValueError):
 
 # ---------------------------------------------------------------------------------- policies
 @functools.cache
-def _compiled_act(policy: GaussianPolicy, env):
-    """jit(observation -> action), compiled once per network and env, shared by all policies."""
+def _compiled_act(policy: GaussianPolicy):
+    """jit(observation -> action), compiled once per network (it normalizes observations itself),
+    shared by all policies."""
 
     def act(params, observation, noise):
-        return policy.act_with_noise(params, env.normalize_observation(observation), noise)[0]
+        return policy.act_with_noise(params, observation, noise)[0]
 
     return jax.jit(act)
 
@@ -86,7 +87,7 @@ class AdaptedPolicy:
         self.params = jax.device_put(params, jax.devices("cpu")[0])
         self.adapted = adapted
         self.source = dict(source or {})
-        self._act = _compiled_act(self.learner.policy, self.learner.env)
+        self._act = _compiled_act(self.learner.policy)
         self._rng = np.random.default_rng(seed)
 
     @property

@@ -2,13 +2,17 @@
 
 Parameters are plain dicts and lists of arrays, so that every transform (grad, vmap, the
 inner-loop update, Adam, checkpointing) treats them as ordinary pytrees.
+
+Each network takes physical observations: its `preprocess` (the env's
+`normalize_observation`, set by `MetaLearner.from_config`; None is the identity) maps them
+onto the scale its layers see, inside every method, so no caller normalizes.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,6 +20,12 @@ import jax
 import jax.numpy as jnp
 
 Params = Any
+Preprocess = Callable[[jax.Array], jax.Array]  # observation -> network input; a hashable callable
+
+
+def _preprocessed(preprocess: Preprocess | None, observation: jax.Array) -> jax.Array:
+    return observation if preprocess is None else preprocess(observation)
+
 
 ACTIVATIONS = {
     "tanh": jnp.tanh,
@@ -59,6 +69,8 @@ class GaussianPolicy:
     # "tanh" bounds the mean to the action box: with a clipped env a mean far outside it gets no
     # gradient signal back (every sample acts the same), which trapped point-sparse trainings
     mean_squash: str = "none"
+    # applied to every observation before the mean network (e.g. env.normalize_observation)
+    preprocess: Preprocess | None = None
 
     def init(self, key: jax.Array) -> Params:
         sizes = (self.observation_size, *self.hidden, self.action_size)
@@ -68,28 +80,32 @@ class GaussianPolicy:
             "log_std": jnp.full((log_std_size,), self.log_std_init, dtype=jnp.result_type(float)),
         }
 
-    def mean(self, params: Params, x: jax.Array) -> jax.Array:
-        mean = apply_mlp(params["mean"], x, self.activation)
+    def mean(self, params: Params, observation: jax.Array) -> jax.Array:
+        mean = apply_mlp(params["mean"], _preprocessed(self.preprocess, observation), self.activation)
         return jnp.tanh(mean) if self.mean_squash == "tanh" else mean
 
     def log_std(self, params: Params) -> jax.Array:
         return jnp.broadcast_to(params["log_std"], (self.action_size,))
 
-    def sample(self, params: Params, x: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """An action for the (normalized) observation `x` and its log-probability."""
-        noise = jax.random.normal(key, (*x.shape[:-1], self.action_size), x.dtype)
-        return self.act_with_noise(params, x, noise)
+    def sample(self, params: Params, observation: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """An action for `observation` and its log-probability."""
+        noise = jax.random.normal(key, (*observation.shape[:-1], self.action_size), observation.dtype)
+        return self.act_with_noise(params, observation, noise)
 
-    def act_with_noise(self, params: Params, x: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """mean + std * noise for standard-normal `noise`, and its log-probability."""
-        mean = self.mean(params, x)
+    def act_with_noise(self, params: Params, observation: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """mean + std * noise for standard-normal `noise`, and its log-probability.
+
+        With the parameters bound (`functools.partial(policy.act_with_noise, params)`) this is
+        the policy callable `act(observation, noise)` that `norml.rollouts` unrolls.
+        """
+        mean = self.mean(params, observation)
         log_std = self.log_std(params)
         action = mean + jnp.exp(log_std) * noise
         log_prob = -0.5 * jnp.sum(noise**2, -1) - jnp.sum(log_std) - 0.5 * self.action_size * math.log(2 * math.pi)
         return action, log_prob
 
-    def log_prob(self, params: Params, x: jax.Array, action: jax.Array) -> jax.Array:
-        mean = self.mean(params, x)
+    def log_prob(self, params: Params, observation: jax.Array, action: jax.Array) -> jax.Array:
+        mean = self.mean(params, observation)
         log_std = self.log_std(params)
         z = (action - mean) * jnp.exp(-log_std)
         return -0.5 * jnp.sum(z**2, -1) - jnp.sum(log_std) - 0.5 * self.action_size * math.log(2 * math.pi)
@@ -97,13 +113,16 @@ class GaussianPolicy:
 
 @dataclass(frozen=True)
 class AdvantageNetwork:
-    """The learned advantage A_psi(s, a, s'), fed the raw concatenation [s', s, a]."""
+    """The learned advantage A_psi(s, a, s'), fed the concatenation [s', s, a] of the
+    preprocessed observations and the raw action."""
 
     observation_size: int
     action_size: int
     hidden: tuple[int, ...] = (50, 50)
     activation: str = "relu"
     init_std: float = 0.1
+    # applied to s and s' before the network (e.g. env.normalize_observation)
+    preprocess: Preprocess | None = None
 
     @property
     def input_size(self) -> int:
@@ -112,6 +131,10 @@ class AdvantageNetwork:
     def init(self, key: jax.Array) -> Params:
         return init_mlp(key, (self.input_size, *self.hidden, 1), self.init_std)
 
-    def __call__(self, params: Params, x: jax.Array, action: jax.Array, x_next: jax.Array) -> jax.Array:
+    def __call__(
+        self, params: Params, observation: jax.Array, action: jax.Array, next_observation: jax.Array
+    ) -> jax.Array:
+        x = _preprocessed(self.preprocess, observation)
+        x_next = _preprocessed(self.preprocess, next_observation)
         inputs = jnp.concatenate([x_next, x, action], axis=-1)
         return apply_mlp(params, inputs, self.activation)[..., 0]

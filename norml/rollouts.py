@@ -3,17 +3,32 @@
 Layout of every array: [task, rollout, time, ...]. Each rollout is one episode of at most H
 steps; once it terminates, the env state is frozen and the remaining steps are masked out
 (`valid` is False), so K rollouts are exactly K episodes and nothing partial is dropped.
+
+The unroll sees the policy only as a callable (as brax's `acting.generate_unroll` does):
+
+    act(observation, noise) -> (action, log_prob)
+
+`observation` is physical, [..., obs] (the networks preprocess it themselves); `noise` is
+standard normal, [..., env.action_size], drawn by the unroll (all zeros for deterministic
+acting); `log_prob` [...] is what the batch records as log pi(a|s). `make_policy(params)`
+builds one from parameters (brax's `make_policy`), e.g. `functools.partial(policy.act_with_noise,
+params)` for a `GaussianPolicy`; `rollout_tasks` calls it inside the vmap over tasks, so the
+parameters may differ per task.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from norml.envs.base import Env, Task
-from norml.networks import GaussianPolicy, Params
+from norml.networks import Params
+
+Policy = Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]  # act(observation, noise)
+MakePolicy = Callable[[Params], Policy]  # make_policy(params) -> act
 
 
 class Transitions(NamedTuple):
@@ -44,18 +59,18 @@ def episode_returns(batch: Batch) -> jax.Array:
 
 def rollout_task(
     env: Env,
-    policy: GaussianPolicy,
-    params: Params,
+    act: Policy,
     task: Task,
     key: jax.Array,
     num_rollouts: int,
     horizon: int,
+    *,
     deterministic: bool = False,
 ) -> Batch:
-    """K episodes of one task under one policy: arrays shaped [K, H, ...].
+    """K episodes of one task under the policy `act(observation, noise)`: arrays shaped [K, H, ...].
 
-    `deterministic` acts with the policy's mean (for evaluation); log-probs are then those of
-    the mean action.
+    `deterministic` feeds the policy zero noise (its mean action, for evaluation); log-probs are
+    then those of the mean action.
     """
     reset_key, step_key = jax.random.split(key)
     states, observations = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(reset_key, num_rollouts), task)
@@ -63,8 +78,7 @@ def rollout_task(
 
     def one_step(carry, noise):
         states, observations, alive = carry
-        x = env.normalize_observation(observations)
-        actions, log_probs = policy.act_with_noise(params, x, noise)  # batched over the K rollouts
+        actions, log_probs = act(observations, noise)  # batched over the K rollouts
         result = jax.vmap(env.step, in_axes=(0, 0, None))(states, actions, task)
 
         def keep(new, old):
@@ -78,7 +92,7 @@ def rollout_task(
         return (next_states, next_observations, alive & ~terminated), out
 
     # all action noise in one draw: far cheaper on CPU than H small draws inside the scan
-    noise = jax.random.normal(step_key, (horizon, num_rollouts, policy.action_size), observations.dtype)
+    noise = jax.random.normal(step_key, (horizon, num_rollouts, env.action_size), observations.dtype)
     if deterministic:
         noise = jnp.zeros_like(noise)
     _, out = jax.lax.scan(one_step, (states, observations, alive), noise)
@@ -91,24 +105,26 @@ def rollout_task(
 
 def rollout_tasks(
     env: Env,
-    policy: GaussianPolicy,
+    make_policy: MakePolicy,
     params: Params,
     tasks: Task,
     key: jax.Array,
     num_rollouts: int,
     horizon: int,
+    *,
     per_task_params: bool,
     deterministic: bool = False,
 ) -> Batch:
-    """K episodes for every task: arrays shaped [M, K, H, ...].
+    """K episodes for every task under the policy `make_policy(params)`: arrays shaped [M, K, H, ...].
 
-    With `per_task_params` the leaves of `params` carry a leading task axis (adapted policies);
-    otherwise one policy (the meta-policy) explores every task.
+    `per_task_params=True`: the leaves of `params` carry a leading task axis and task i is
+    explored by its own policy (the adapted theta_i); False: one policy (the meta-policy theta)
+    explores every task.
     """
     num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
     keys = jax.random.split(key, num_tasks)
 
     def fn(p, t, k):
-        return rollout_task(env, policy, p, t, k, num_rollouts, horizon, deterministic)
+        return rollout_task(env, make_policy(p), t, k, num_rollouts, horizon, deterministic=deterministic)
 
     return jax.vmap(fn, in_axes=(0 if per_task_params else None, 0, 0))(params, tasks, keys)

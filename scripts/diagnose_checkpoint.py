@@ -26,7 +26,7 @@ import numpy as np
 import optax
 
 from norml.learner import MetaLearner
-from norml.learner.advantages import normalize_advantages, reward_advantages
+from norml.learner.advantages import normalize_advantages
 from norml.training import checkpoint
 
 KEY_SEED = 12345
@@ -78,7 +78,7 @@ def diagnose(path: Path) -> dict:
     test = learner.sample(adapted, tasks, test_key, per_task_params=True)
 
     def fit64(batch, i):
-        return float64_advantages(
+        return float64_advantages(  # the baseline's features are normalized observations
             np.asarray(learner.env.normalize_observation(batch.transitions.observations[i])),
             batch.rewards[i],
             batch.transitions.valid[i],
@@ -101,10 +101,7 @@ def diagnose(path: Path) -> dict:
         adapted64, adapt_vjp64 = jax.vjp(step, params)
 
     outer32 = jax.vmap(learner.outer_advantages)(test)
-    x_test = learner.env.normalize_observation(test.transitions.observations)
-    raw32 = jax.vmap(
-        lambda x, r, v: reward_advantages(x, r, v, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets)
-    )(x_test, test.rewards, test.valid)
+    raw32 = jax.vmap(learner.baseline_advantages)(test.transitions, test.rewards)
     fit_errors, spread_errors, conditions, outer64 = [], [], [], []
     for i in range(c.num_tasks):
         a64, returns, condition = fit64(test, i)
@@ -126,7 +123,7 @@ def diagnose(path: Path) -> dict:
         return _flat(vjp(jax.grad(surrogate)(adapted))[0])
 
     g32, g64 = meta_gradient(outer32, adapted, adapt_vjp), meta_gradient(outer64, adapted64, adapt_vjp64)
-    x = learner.env.normalize_observation(train.transitions.observations)
+    x = train.transitions.observations  # physical: the policy normalizes them itself
 
     def biggest(mu):
         return float(jnp.mean(jnp.max(jnp.abs(mu), -1)[train.valid]))

@@ -1,5 +1,6 @@
 """The JAX cartpole-sensor env against gymnasium's own CartPole physics, and its task rules."""
 
+import functools
 import math
 
 import jax
@@ -202,10 +203,11 @@ def test_registry_and_hashing():
 
 def test_rollout_records_true_state():
     env = cartpole_sensor_env()
-    policy = GaussianPolicy(4, 1, log_std_init=0.0)
+    policy = GaussianPolicy(4, 1, log_std_init=0.0, preprocess=env.normalize_observation)
     params = policy.init(jax.random.key(0))
     task = one_task(10.0)
-    batch = jax.jit(lambda k: rollout_task(env, policy, params, task, k, 8, 120))(jax.random.key(1))
+    act = functools.partial(policy.act_with_noise, params)
+    batch = jax.jit(lambda k: rollout_task(env, act, task, k, 8, 120))(jax.random.key(1))
     valid = np.asarray(batch.valid)
     theta = np.asarray(batch.info["theta"])
     assert theta.shape == (8, 120) and np.asarray(batch.info["x"]).shape == (8, 120)

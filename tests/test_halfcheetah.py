@@ -9,6 +9,7 @@ MJX runs in float32 with its own solver: observations within 1e-3 over 10 env st
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -98,11 +99,19 @@ class GridResetCheetah(hc.HalfCheetahMotorEnv):
 def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
     env = GridResetCheetah("mujoco-batch")
     num_tasks, num_rollouts, horizon = 2, 3, 80
-    policy = GaussianPolicy(14, 6, hidden=(16,), activation="tanh", log_std_init=0.0)
+    policy = GaussianPolicy(
+        14, 6, hidden=(16,), activation="tanh", log_std_init=0.0, preprocess=env.normalize_observation
+    )
     params = policy.init(jax.random.key(0))
     tasks = hc.CheetahTask(jnp.array([1.0, 0.0]))
     key = jax.random.key(11)
-    sample = jax.jit(lambda p, t, k: rollout_tasks(env, policy, p, t, k, num_rollouts, horizon, False))
+
+    def make_policy(p):
+        return functools.partial(policy.act_with_noise, p)
+
+    sample = jax.jit(
+        lambda p, t, k: rollout_tasks(env, make_policy, p, t, k, num_rollouts, horizon, per_task_params=False)
+    )
     batch = jax.device_get(sample(params, tasks, key))
     # the rollout's reset keys, derived as rollout_tasks / rollout_task derive them
     model = hc.load_model()

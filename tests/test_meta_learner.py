@@ -188,15 +188,11 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
     for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"]), strict=True):
         np.testing.assert_allclose(a, jnp.broadcast_to(p + 0.25, a.shape), rtol=1e-6)
     test = sample(adapted, tasks, jax.random.key(3), per_task_params=True)
-    x_train = learner.env.normalize_observation(train.transitions.observations)
-    x_test = learner.env.normalize_observation(test.transitions.observations)
     meta_plus_offset = tree_map(jnp.add, params["policy"], params["offset"])
-    np.testing.assert_allclose(
-        train.log_probs, learner.policy.log_prob(params["policy"], x_train, train.transitions.actions), atol=1e-4
-    )
-    np.testing.assert_allclose(
-        test.log_probs, learner.policy.log_prob(meta_plus_offset, x_test, test.transitions.actions), atol=1e-4
-    )
+    s_train, a_train = train.transitions.observations, train.transitions.actions
+    s_test, a_test = test.transitions.observations, test.transitions.actions
+    np.testing.assert_allclose(train.log_probs, learner.policy.log_prob(params["policy"], s_train, a_train), atol=1e-4)
+    np.testing.assert_allclose(test.log_probs, learner.policy.log_prob(meta_plus_offset, s_test, a_test), atol=1e-4)
     # and the iteration samples D_train with theta: the offset changes nothing before adaptation
     state = learner.init(jax.random.key(4))
     with_offset = state._replace(params={**state.params, "offset": params["offset"]})

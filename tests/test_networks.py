@@ -1,12 +1,15 @@
-"""The Gaussian policy and the learned advantage network."""
+"""The Gaussian policy and the learned advantage network, and the rollout that acts through a policy callable."""
 
 import math
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from norml.envs.point import GOAL, PointMassEnv
 from norml.networks import AdvantageNetwork, GaussianPolicy, apply_mlp
+from norml.rollouts import rollout_task
 
 
 def test_log_prob_is_the_diagonal_gaussian_density():
@@ -73,3 +76,80 @@ def test_tanh_mean_squash_bounds_the_mean_to_the_action_box_and_keeps_the_densit
         -0.5 * ((np.asarray(a) - np.tanh(raw)) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi), -1
     )
     np.testing.assert_allclose(squashed.log_prob(params, x, a), expected, rtol=1e-5)
+
+
+def _scale(observation):
+    return observation / 4.0 - 0.5
+
+
+def test_preprocess_equals_the_plain_network_on_preprocessed_inputs():
+    plain = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3)
+    scaled = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3, preprocess=_scale)
+    assert hash(scaled) == hash(GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3, preprocess=_scale))
+    params = plain.init(jax.random.key(0))
+    # the parameters do not depend on the preprocessing (checkpoints load either way)
+    same = jax.tree_util.tree_map(np.array_equal, params, scaled.init(jax.random.key(0)))
+    assert all(jax.tree_util.tree_leaves(same))
+    obs = 3.0 * jax.random.normal(jax.random.key(1), (7, 3))
+    action, noise = jax.random.normal(jax.random.key(2), (2, 7, 2))
+    np.testing.assert_array_equal(scaled.mean(params, obs), plain.mean(params, _scale(obs)))
+    np.testing.assert_array_equal(scaled.log_prob(params, obs, action), plain.log_prob(params, _scale(obs), action))
+    for got, want in zip(
+        scaled.act_with_noise(params, obs, noise), plain.act_with_noise(params, _scale(obs), noise), strict=True
+    ):
+        np.testing.assert_array_equal(got, want)
+    key = jax.random.key(3)
+    for got, want in zip(scaled.sample(params, obs, key), plain.sample(params, _scale(obs), key), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+    net, scaled_net = AdvantageNetwork(3, 2, hidden=(4,)), AdvantageNetwork(3, 2, hidden=(4,), preprocess=_scale)
+    psi = net.init(jax.random.key(4))
+    next_obs = 3.0 * jax.random.normal(jax.random.key(5), (7, 3))
+    np.testing.assert_array_equal(
+        scaled_net(psi, obs, action, next_obs), net(psi, _scale(obs), action, _scale(next_obs))
+    )
+
+
+def test_the_learners_networks_normalize_and_equal_configs_build_equal_learners(small_config):
+    from norml.learner import MetaLearner
+
+    config = small_config(algo="norml", env="cartpole-sensor")
+    learner = MetaLearner.from_config(config)
+    other = MetaLearner.from_config(config)
+    # value equality (not the env object's identity): caches keyed on the policy are shared
+    assert learner == other and hash(learner) == hash(other)
+    obs = jnp.array([[1.2, -1.0, 0.1, 1.5]])
+    np.testing.assert_array_equal(learner.policy.preprocess(obs), learner.env.normalize_observation(obs))
+    np.testing.assert_array_equal(learner.advantage_net.preprocess(obs), learner.env.normalize_observation(obs))
+
+
+@dataclass(frozen=True)
+class _NoScalingPointMass(PointMassEnv):
+    def normalize_observation(self, observation):
+        raise AssertionError("the rollout must not scale observations: only the policy may")
+
+
+def test_the_rollout_acts_only_through_the_given_policy_callable():
+    env = _NoScalingPointMass()  # shaped: reward -||p' - goal||, p' = p + clip(a), no early end
+    step = jnp.array([0.15, -0.05])
+    seen = []
+
+    def act(observation, noise):  # deterministic rollouts get zero noise: always `step`
+        seen.append(observation.shape)
+        return step + noise, jnp.full(observation.shape[:-1], -1.5)
+
+    batch = rollout_task(env, act, env.sample_tasks(None, 1)[0], jax.random.key(0), 3, env.horizon, deterministic=True)
+    assert seen == [(3, 2)]  # traced once, batched over the K rollouts
+    t = np.arange(1, env.horizon + 1, dtype=np.float32)[:, None]
+    positions = np.broadcast_to(t * np.asarray(step), (3, env.horizon, 2))  # p_t = t * step
+    np.testing.assert_allclose(batch.transitions.next_observations, positions, rtol=1e-6)
+    np.testing.assert_allclose(batch.transitions.observations[:, 1:], positions[:, :-1], rtol=1e-6)
+    np.testing.assert_array_equal(batch.transitions.observations[:, 0], 0.0)
+    np.testing.assert_array_equal(batch.transitions.actions, np.broadcast_to(step, (3, env.horizon, 2)))
+    np.testing.assert_allclose(batch.rewards, -np.linalg.norm(positions - np.asarray(GOAL), axis=-1), rtol=1e-6)
+    np.testing.assert_array_equal(batch.log_probs, -1.5)
+    assert bool(np.all(batch.valid)) and not bool(np.any(batch.terminated))
+    # stochastic rollouts pass the callable standard-normal noise, one draw per step and rollout
+    noisy = rollout_task(env, act, env.sample_tasks(None, 1)[0], jax.random.key(0), 3, env.horizon)
+    noise = np.asarray(noisy.transitions.actions) - np.asarray(step)
+    assert noise.shape == (3, env.horizon, 2) and 0.5 < noise.std() < 1.5

@@ -1,5 +1,7 @@
 """The point agent against its closed-form dynamics (paper section 6)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -54,11 +56,12 @@ def test_env_constants_follow_the_paper():
 
 def test_reaching_the_goal_ends_the_sparse_episode_and_masks_the_rest():
     env = envs.make("point-sparse")
-    policy = GaussianPolicy(2, 2, hidden=(3,), log_std_init=-30.0)
+    policy = GaussianPolicy(2, 2, hidden=(3,), log_std_init=-30.0, preprocess=env.normalize_observation)
     params = policy.init(jax.random.key(0))
     params["mean"][-1]["w"] = jnp.zeros_like(params["mean"][-1]["w"])
     params["mean"][-1]["b"] = jnp.array([0.5, 0.0])  # two half steps reach (1, 0) with phi = 0
-    batch = rollout_task(env, policy, params, PointTask(jnp.float32(0.0)), jax.random.key(1), 3, env.horizon)
+    act = functools.partial(policy.act_with_noise, params)
+    batch = rollout_task(env, act, PointTask(jnp.float32(0.0)), jax.random.key(1), 3, env.horizon)
     valid = np.asarray(batch.valid)
     assert valid.shape == (3, 100)
     np.testing.assert_array_equal(valid[:, :2], True)
@@ -71,12 +74,14 @@ def test_reaching_the_goal_ends_the_sparse_episode_and_masks_the_rest():
 
 def test_shaped_episode_runs_to_the_horizon_with_unclipped_actions_stored():
     env = envs.make("point-shaped")
-    policy = GaussianPolicy(2, 2, log_std_init=1.0)  # wide: many samples fall outside [-1, 1]
+    # wide: many samples fall outside [-1, 1]
+    policy = GaussianPolicy(2, 2, log_std_init=1.0, preprocess=env.normalize_observation)
     params = policy.init(jax.random.key(0))
-    batch = rollout_task(env, policy, params, PointTask(jnp.float32(0.3)), jax.random.key(2), 5, env.horizon)
+    act = functools.partial(policy.act_with_noise, params)
+    batch = rollout_task(env, act, PointTask(jnp.float32(0.3)), jax.random.key(2), 5, env.horizon)
     assert bool(np.all(batch.valid)) and not bool(np.any(batch.terminated))
     assert float(jnp.max(jnp.abs(batch.transitions.actions))) > 1.0
     # the transitions chain: s_{t+1} of step t is s of step t+1
     np.testing.assert_array_equal(batch.transitions.next_observations[:, :-1], batch.transitions.observations[:, 1:])
-    x = env.normalize_observation(batch.transitions.observations)
-    np.testing.assert_allclose(batch.log_probs, policy.log_prob(params, x, batch.transitions.actions), atol=1e-4)
+    t = batch.transitions
+    np.testing.assert_allclose(batch.log_probs, policy.log_prob(params, t.observations, t.actions), atol=1e-4)

@@ -225,14 +225,14 @@ def trajectory_data(run: Run, learners: Learners, seed: int, count: int = TRAJEC
     def build(learner):
         def fn(params, key):
             keys = jax.random.split(key, 4)
-            meta = learner.sample(params["policy"], tasks, keys[0], False, count)
+            meta = learner.sample(params["policy"], tasks, keys[0], per_task_params=False, num_rollouts=count)
             out = {"meta": meta}
             if "offset" in params:
                 shifted = jax.tree_util.tree_map(jnp.add, params["policy"], params["offset"])
-                out["meta_offset"] = learner.sample(shifted, tasks, keys[1], False, count)
-            data = learner.sample(params["policy"], tasks, keys[2], False, k)
+                out["meta_offset"] = learner.sample(shifted, tasks, keys[1], per_task_params=False, num_rollouts=count)
+            data = learner.sample(params["policy"], tasks, keys[2], per_task_params=False, num_rollouts=k)
             adapted = learner.adapt_tasks(params, data)
-            out["fine_tuned"] = learner.sample(adapted, tasks, keys[3], True, count)
+            out["fine_tuned"] = learner.sample(adapted, tasks, keys[3], per_task_params=True, num_rollouts=count)
             return out
 
         return jax.jit(fn)
@@ -274,9 +274,9 @@ def pitch_data(run: Run, learners: Learners, seed: int) -> dict:
     def build(learner):
         def fn(params, key):
             k1, k2 = jax.random.split(key)
-            data = learner.sample(params["policy"], tasks, k1, False)
+            data = learner.sample(params["policy"], tasks, k1, per_task_params=False)
             adapted = learner.adapt_tasks(params, data)
-            post = learner.sample(adapted, tasks, k2, True)
+            post = learner.sample(adapted, tasks, k2, per_task_params=True)
             return post.info["pitch"], post.valid, post.rewards.sum(-1)
 
         return jax.jit(fn)

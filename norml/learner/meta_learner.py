@@ -12,7 +12,9 @@ Outer step: PPO's clipped surrogate on D_test_i (sampled by theta_i) with reward
 differentiated through theta_i into theta, theta_offset, alpha and psi, then Adam.
 
 Every per-task function works on arrays with a leading task axis through `vmap`, so that axis
-is the one to shard across devices.
+is the one to shard across devices. Observations stay physical throughout: the networks
+normalize them themselves (their `preprocess`), and only the reward baseline's features are
+normalized here.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from norml.envs.base import Env, Task
 from norml.learner.advantages import normalize_advantages, reward_advantages
 from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
 from norml.networks import AdvantageNetwork, GaussianPolicy, Params
-from norml.rollouts import Batch, Transitions, episode_returns, rollout_tasks
+from norml.rollouts import Batch, Policy, Transitions, episode_returns, rollout_tasks
 
 tree_map = jax.tree_util.tree_map
 
@@ -75,6 +77,21 @@ class TrainState(NamedTuple):
 
 
 @dataclass(frozen=True)
+class NormalizeObservation:
+    """`env.normalize_observation` as the networks' `preprocess`.
+
+    Unlike the bound method (equal only for the same env object) it is equal, and hashes
+    equal, for equal envs, so equal configs build equal networks and learners (deploy's
+    compiled-act cache keys on the policy).
+    """
+
+    env: Env
+
+    def __call__(self, observation: jax.Array) -> jax.Array:
+        return self.env.normalize_observation(observation)
+
+
+@dataclass(frozen=True)
 class MetaLearner:
     config: TrainConfig
     env: Env
@@ -87,6 +104,7 @@ class MetaLearner:
         """The learner of `config`, on `env` if given (else the registered `config.env`)."""
         env = env if env is not None else envs.make(config.env, **config.env_options)
         algorithm = get_algorithm(config.algo)
+        preprocess = NormalizeObservation(env)  # the networks see normalized observations
         policy = GaussianPolicy(
             env.observation_size,
             env.action_size,
@@ -96,6 +114,7 @@ class MetaLearner:
             shared_log_std=config.shared_log_std,
             init_std=config.init_std,
             mean_squash=config.policy_mean_squash,
+            preprocess=preprocess,
         )
         advantage_net = None
         if algorithm.learned_advantage:
@@ -105,6 +124,7 @@ class MetaLearner:
                 hidden=config.advantage_hidden,
                 activation=config.advantage_activation,
                 init_std=config.init_std,
+                preprocess=preprocess,
             )
         return cls(config, env, algorithm, policy, advantage_net)
 
@@ -145,21 +165,20 @@ class MetaLearner:
     # ------------------------------------------------------------------ inner step
     def _inner_loss(self, theta: Params, advantage_params: Params, data: tuple) -> jax.Array:
         """L_inner(theta) of one task; A_psi's weights (or None) and the data are separate inputs."""
-        x, actions, x_next, valid, reward_advantages = data
-        log_probs = self.policy.log_prob(theta, x, actions)
+        observations, actions, next_observations, valid, reward_advantages = data
+        log_probs = self.policy.log_prob(theta, observations, actions)
         if advantage_params is None:
             advantages = reward_advantages
         else:
-            advantages = self._masked_advantage(advantage_params, x, actions, x_next, valid)
+            advantages = self._masked_advantage(advantage_params, observations, actions, next_observations, valid)
         return inner_surrogate(log_probs, advantages, valid, self.config.inner_surrogate)
 
     def _inner_step(
         self, params: Params, transitions: Transitions, reward_advantages: jax.Array | None, with_offset: bool = True
     ) -> Params:
         theta = params["policy"]
-        x = self.env.normalize_observation(transitions.observations)
-        x_next = self.env.normalize_observation(transitions.next_observations)
-        data = (x, transitions.actions, x_next, transitions.valid, reward_advantages)
+        t = transitions
+        data = (t.observations, t.actions, t.next_observations, t.valid, reward_advantages)
         grads = policy_gradient(self._inner_loss, theta, params.get("advantage"), data)
         if self.config.first_order:
             grads = jax.lax.stop_gradient(grads)
@@ -174,13 +193,12 @@ class MetaLearner:
 
     def learned_advantages(self, params: Params, transitions: Transitions) -> jax.Array:
         """A_psi(s, a, s') for every transition [..., H], as the inner step sees it (for analysis)."""
-        x = self.env.normalize_observation(transitions.observations)
-        x_next = self.env.normalize_observation(transitions.next_observations)
-        return self._masked_advantage(params["advantage"], x, transitions.actions, x_next, transitions.valid)
+        t = transitions
+        return self._masked_advantage(params["advantage"], t.observations, t.actions, t.next_observations, t.valid)
 
-    def _masked_advantage(self, psi: Params, x, actions, x_next, valid) -> jax.Array:
+    def _masked_advantage(self, psi: Params, observations, actions, next_observations, valid) -> jax.Array:
         assert self.advantage_net is not None, "only algorithms with a learned advantage have A_psi"
-        return jnp.where(valid, self.advantage_net(psi, x, actions, x_next), 0.0)
+        return jnp.where(valid, self.advantage_net(psi, observations, actions, next_observations), 0.0)
 
     def adapt_without_rewards(self, params: Params, transitions: Transitions, with_offset: bool = True) -> Params:
         """NoRML's inner step for one task: sees (s, a, s') only; rewards cannot reach it."""
@@ -192,12 +210,8 @@ class MetaLearner:
     ) -> Params:
         """MAML's inner step for one task: reward advantages from the per-task baseline."""
         assert self.algorithm.needs_rewards_to_adapt
-        c = self.config
-        x = self.env.normalize_observation(transitions.observations)
-        advantages = reward_advantages(
-            x, rewards, transitions.valid, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets
-        )
-        if c.normalize_inner_advantages:
+        advantages = self.baseline_advantages(transitions, rewards)
+        if self.config.normalize_inner_advantages:
             advantages = normalize_advantages(advantages, transitions.valid)
         return self._inner_step(params, transitions, advantages, with_offset)
 
@@ -213,22 +227,29 @@ class MetaLearner:
             return self.adapt_without_rewards(params, batch.transitions, with_offset)
         return self.adapt_with_rewards(params, batch.transitions, batch.rewards, with_offset)
 
+    def baseline_advantages(self, transitions: Transitions, rewards: jax.Array) -> jax.Array:
+        """Returns-to-go minus the linear feature baseline fit on this batch, [K, H] for one task.
+
+        The one consumer of normalized observations outside the networks: the baseline's
+        features are polynomials of the normalized observations.
+        """
+        c = self.config
+        x = self.env.normalize_observation(transitions.observations)
+        return reward_advantages(
+            x, rewards, transitions.valid, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets
+        )
+
     # ------------------------------------------------------------------ outer step
     def outer_advantages(self, batch: Batch) -> jax.Array:
         """Reward advantages of one task's D_test, baseline refit on D_test, normalized per task."""
-        c = self.config
-        x = self.env.normalize_observation(batch.transitions.observations)
-        advantages = reward_advantages(
-            x, batch.rewards, batch.valid, c.discount, c.horizon, c.baseline_ridge, c.whiten_baseline_targets
-        )
-        if c.normalize_outer_advantages:
+        advantages = self.baseline_advantages(batch.transitions, batch.rewards)
+        if self.config.normalize_outer_advantages:
             advantages = normalize_advantages(advantages, batch.valid)
         return advantages
 
     def adapted_surrogate(self, adapted: Params, test: Batch, test_advantages: jax.Array) -> jax.Array:
         """PPO surrogate of one task's D_test under its adapted parameters theta_i."""
-        x = self.env.normalize_observation(test.transitions.observations)
-        log_probs = self.policy.log_prob(adapted, x, test.transitions.actions)
+        log_probs = self.policy.log_prob(adapted, test.transitions.observations, test.transitions.actions)
         return ppo_clipped_surrogate(log_probs, test.log_probs, test_advantages, test.valid, self.config.ppo_clip)
 
     def task_outer_loss(self, params: Params, train: Batch, test: Batch, test_advantages: jax.Array) -> jax.Array:
@@ -272,18 +293,38 @@ class MetaLearner:
         return self.config.ppo_epochs == 1 and self.config.ppo_minibatches == 1
 
     # ------------------------------------------------------------------ one meta-iteration
+    def make_policy(self, theta: Params) -> Policy:
+        """pi_theta as the rollouts' callable act(observation, noise) -> (action, log_prob)."""
+        return partial(self.policy.act_with_noise, theta)
+
     def sample(
         self,
         params: Params,
         tasks: Task,
         key: jax.Array,
+        *,
         per_task_params: bool,
         num_rollouts: int | None = None,
         deterministic: bool = False,
     ) -> Batch:
+        """`num_rollouts` (default rollouts_per_task) episodes per task: [M, K, H, ...].
+
+        `per_task_params=True`: `params` are per-task policies (a leading task axis, the
+        adapted theta_i); False: the one policy `params` (the meta-policy theta) explores all.
+        """
         c = self.config
         k = num_rollouts or c.rollouts_per_task
-        return rollout_tasks(self.env, self.policy, params, tasks, key, k, c.horizon, per_task_params, deterministic)
+        return rollout_tasks(
+            self.env,
+            self.make_policy,
+            params,
+            tasks,
+            key,
+            k,
+            c.horizon,
+            per_task_params=per_task_params,
+            deterministic=deterministic,
+        )
 
     def adapt_tasks(self, params: Params, train: Batch) -> Params:
         return jax.vmap(self.adapt, in_axes=(None, 0))(params, train)
@@ -310,14 +351,16 @@ class MetaLearner:
         k = adapt_rollouts or self.config.rollouts_per_task
         e = score_episodes or self.config.rollouts_per_task
         keys = jax.random.split(key, 3)
-        pre = self.sample(params["policy"], tasks, keys[0], False, e, deterministic)
+        theta = params["policy"]
+        pre = self.sample(theta, tasks, keys[0], per_task_params=False, num_rollouts=e, deterministic=deterministic)
         reuse = k == e and not deterministic
-        data = pre if reuse else self.sample(params["policy"], tasks, keys[1], False, k)
+        data = pre if reuse else self.sample(theta, tasks, keys[1], per_task_params=False, num_rollouts=k)
         adapted = self.adapt_tasks(params, data)
         for step in range(1, adapt_steps):
-            data = self.sample(adapted, tasks, jax.random.fold_in(keys[1], step), True, k)
+            step_key = jax.random.fold_in(keys[1], step)
+            data = self.sample(adapted, tasks, step_key, per_task_params=True, num_rollouts=k)
             adapted = jax.vmap(lambda a, b: self.adapt({**params, "policy": a}, b, with_offset=False))(adapted, data)
-        post = self.sample(adapted, tasks, keys[2], True, e, deterministic)
+        post = self.sample(adapted, tasks, keys[2], per_task_params=True, num_rollouts=e, deterministic=deterministic)
         return {"pre_returns": episode_returns(pre), "post_returns": episode_returns(post)}
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:

@@ -25,9 +25,11 @@ def _timed(fn, *args) -> tuple[float, object]:
 
 def make_profiler(learner: MetaLearner) -> Callable[[TrainState], dict[str, float]]:
     num_tasks = learner.config.num_tasks
-    sample_train = jax.jit(lambda params, tasks, key: learner.sample(params["policy"], tasks, key, False))
+    sample_train = jax.jit(
+        lambda params, tasks, key: learner.sample(params["policy"], tasks, key, per_task_params=False)
+    )
     adapt = jax.jit(learner.adapt_tasks)
-    sample_test = jax.jit(lambda adapted, tasks, key: learner.sample(adapted, tasks, key, True))
+    sample_test = jax.jit(lambda adapted, tasks, key: learner.sample(adapted, tasks, key, per_task_params=True))
 
     def outer(params, opt_state, train, test):
         advantages = jax.vmap(learner.outer_advantages)(test)
