@@ -126,8 +126,8 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_confi
             state.params["advantage"],
             jnp.zeros((360, 2)),
             jnp.asarray(actions, jnp.float32),
-            jnp.asarray(s_next / 2.0, jnp.float32),
-        )  # observations normalized by the bound 2
+            jnp.asarray(s_next, jnp.float32),
+        )  # physical observations: the network normalizes them by the bound 2 itself
         np.testing.assert_allclose(c["advantage"], np.asarray(direct), rtol=1e-5, atol=1e-6)
         assert c["argmax_deg"] == d["omega_deg"][int(np.argmax(direct))]
         assert c["a0_minus_a180"] == pytest.approx(float(direct[0] - direct[180]), rel=1e-5, abs=1e-6)
