@@ -302,7 +302,8 @@ def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, caps
         (["rollout", run_dir, "--task", "nan"], "--task must be a finite number"),
         (["rollout", run_dir, "--env", "cartpole-sensor", "--task", "0.1"], "trained on point-shaped"),
         (["rollout", run_dir, "--env", "halfcheetah-motor", "--task", "2"], "is 0 (motors as built) or 1"),
-        (["rollout", run_dir, "--env", "moon", "--task", "1"], "unknown --env 'moon'"),
+        (["rollout", run_dir, "--env", "moon", "--task", "1"], "unknown env 'moon'"),
+        (["rollout", run_dir, "--env", "cartpole-sensor", "--task", "0.1,0.2"], "is one number"),
         (["rollout", run_dir, "--task", "1", "--episodes", "0"], "--episodes must be >= 1"),
         (["rollout", run_dir, "--task", "1", "--deterministic", "--stochastic"], "not allowed with argument"),
     ]
