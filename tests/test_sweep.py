@@ -15,7 +15,8 @@ except ImportError:
     optuna = None
 needs_optuna = pytest.mark.skipif(optuna is None, reason="optuna is not installed (pip install 'norml[sweep]')")
 # The real sweep (3 tiny trainings in 2 spawned workers, then 1 iteration of the best config) takes
-# ~60 s on a 2-core CPU: those tests are marked slow; the rest fake the training and take ~3 s.
+# ~60 s on a 2-core CPU, and the Python API's 2 trials ~30 s: those tests are marked slow; the rest
+# fake the training and take ~3 s.
 
 TINY = ["--iterations", "4", "--num-tasks", "2", "--rollouts-per-task", "2", "--eval-tasks", "2", "--eval-every", "2"]
 
@@ -199,3 +200,42 @@ def test_bad_arguments_are_one_line_errors(extra, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("norml: error: ") and err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "s").exists()  # nothing written
+
+
+@pytest.mark.slow
+@needs_optuna
+def test_python_api_runs_a_study_and_returns_the_best_trial(tmp_path, capsys):
+    """norml.sweep.run_study: 2 real trials of a tiny config, without the command line."""
+    from norml.config import TrainConfig
+    from norml.sweep import SweepError, run_study
+
+    tiny = {"iterations": 2, "num_tasks": 2, "rollouts_per_task": 2, "eval_tasks": 2, "eval_every": 1}
+    out = tmp_path / "api"
+    result = run_study(
+        "point-shaped",
+        "norml",
+        trials=2,
+        out=out,
+        seed=3,
+        fields={**tiny, "log_std_init": -0.5},
+        ranges={"outer_lr": (1e-3, 1e-2)},
+        quiet=True,
+    )
+    assert capsys.readouterr().out == ""  # quiet: no progress lines
+    assert result.study_name == "point-shaped-norml" and result.out == out
+    assert [r.name for r in result.space] == ["outer_lr", "inner_lr_init"]  # log_std_init held fixed
+    assert [row["state"] for row in result.rows] == ["COMPLETE", "COMPLETE"]
+    assert result.rows[0]["objective"] >= result.rows[1]["objective"] == result.rows[1]["objective"]
+    assert result.best == result.rows[0] and result.objective == result.rows[0]["objective"]
+    best = result.best_config
+    assert isinstance(best, TrainConfig) and best.to_dict() == json.loads((out / "best_config.json").read_text())
+    assert 1e-3 <= best.outer_lr <= 1e-2 and best.log_std_init == -0.5 and best.iterations == 2 and best.seed == 3
+    assert best.outer_lr == result.best["outer_lr"] and best.inner_lr_init == result.best["inner_lr_init"]
+    # the objective is the best trial's last held-out post-adaptation return
+    rows = [json.loads(line) for line in (out / "trials" / f"{result.best['number']:03d}" / "metrics.jsonl").open()]
+    assert rows[-1]["eval_post_return"] == result.objective
+    with pytest.raises(SweepError, match="range horizon=1:2: only outer_lr"):
+        run_study("point-shaped", "norml", trials=2, out=tmp_path / "bad", ranges={"horizon": (1, 2)})
+    with pytest.raises(SweepError, match="workers must be >= 1"):
+        run_study("point-shaped", "norml", trials=2, out=tmp_path / "bad", workers=0)
+    assert not (tmp_path / "bad").exists()

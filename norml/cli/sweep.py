@@ -1,9 +1,19 @@
-"""`norml sweep`: the command's arguments; the sweep itself is norml.sweep.run_sweep."""
+"""`norml sweep`: the command's arguments, handed to the Python API norml.sweep.run_study."""
 
 from __future__ import annotations
 
-from norml.cli.common import add_config_fields
-from norml.sweep import JOURNAL_NAME, run_sweep
+import sys
+
+from norml.cli.common import add_config_fields, config_overrides
+from norml.sweep import (
+    EXIT_NO_COMPLETE_TRIAL,
+    JOURNAL_NAME,
+    SAMPLERS,
+    check_counts,
+    format_table,
+    parse_range,
+    run_study,
+)
 
 
 def add_parsers(sub) -> None:
@@ -31,9 +41,7 @@ def add_parsers(sub) -> None:
     )
     p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes on this machine (default 1)")
     p.add_argument("--study", metavar="NAME", help="study name (default ENV-ALGO)")
-    p.add_argument(
-        "--sampler", choices=("random", "tpe"), default="random", help="random search (default, as the paper) or TPE"
-    )
+    p.add_argument("--sampler", choices=SAMPLERS, default="random", help="random search (default, as the paper) or TPE")
     p.add_argument(
         "--seed", type=int, default=0, metavar="S", help="seed of the sampler and of every trial's training (default 0)"
     )
@@ -49,3 +57,34 @@ def add_parsers(sub) -> None:
     )
     add_config_fields(p, skip=("env", "algo", "seed"), shown={"iterations": "N"})
     p.set_defaults(func=run_sweep)
+
+
+def run_sweep(args) -> int:
+    """Run the sweep of the parsed command line; print the trials and the best one."""
+    check_counts(args.trials, args.workers, args.seed, prefix="--")  # the errors name the flags
+    result = run_study(
+        args.env,
+        args.algo,
+        trials=args.trials,
+        out=args.out,
+        storage=args.storage,
+        study_name=args.study,
+        fields=config_overrides(args),
+        ranges=dict(parse_range(text) for text in args.range),
+        config_file=args.config,
+        network=args.network,
+        workers=args.workers,
+        sampler=args.sampler,
+        seed=args.seed,
+    )
+    out, best, base = result.out, result.best, result.base
+    print(format_table(list(result.rows)))
+    if best is None:
+        print(f"norml: error: no trial of study {result.study_name!r} completed; see {out}/trials.csv", file=sys.stderr)
+        return EXIT_NO_COMPLETE_TRIAL
+    print(
+        f"best: trial {best['number']}, objective {best['objective']:.4f}\n"
+        f"  wrote {out}/trials.csv and {out}/best_config.json "
+        f"(train it: norml train --env {base.env} --algo {base.algo} --config {out}/best_config.json)"
+    )
+    return 0

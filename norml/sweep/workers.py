@@ -1,0 +1,185 @@
+"""The workers of a sweep: the study's storage, drawing trials up to the study's size, and
+training one trial (its objective: the last iteration's held-out eval_post_return).
+
+The storage is a journal file (Optuna's JournalStorage with a file backend, for processes on one
+machine) or a database URL (RDBStorage, for workers on many machines); see norml/sweep/__init__.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import re
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from norml.config import ConfigError, TrainConfig
+from norml.sweep.space import Range, SweepError, _distributions, import_optuna, make_sampler
+
+JOURNAL_NAME = "study.journal"
+
+
+def mask_url(url: str) -> str:
+    return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
+
+
+def _open_database(optuna, url: str, attempts: int = 8):
+    """RDBStorage, retried while another worker is creating the schema of a fresh database
+    (the loser of that race gets a unique-key violation from the server)."""
+    for attempt in range(attempts):
+        try:
+            return optuna.storages.RDBStorage(url)
+        except ImportError:
+            raise
+        except Exception as exc:
+            racing = "duplicate key" in str(exc) or "already exists" in str(exc)
+            if not racing or attempt == attempts - 1:
+                raise
+            time.sleep(0.5 * (attempt + 1))
+
+
+def open_storage(storage: str | None, out_dir: Path):
+    """An Optuna storage: a journal file (default DIR/study.journal, or a path) or a database URL."""
+    optuna = import_optuna()
+    shown = mask_url(storage) if storage else str(out_dir / JOURNAL_NAME)
+    try:
+        if storage is not None and "://" in storage:
+            return _open_database(optuna, storage)
+        path = Path(storage) if storage else out_dir / JOURNAL_NAME
+        path.parent.mkdir(parents=True, exist_ok=True)
+        from optuna.storages.journal import JournalFileBackend
+
+        return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    except Exception as exc:  # a driver missing, a server not reachable, a file not writable
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        if isinstance(exc, ImportError):
+            # SQLAlchemy >= 2.1 maps postgresql:// to psycopg 3; postgresql+psycopg2:// picks psycopg2
+            first += (
+                " (install the database driver: pip install 'norml[postgres]' (psycopg 3) for"
+                " postgresql://, or psycopg2-binary with postgresql+psycopg2://)"
+            )
+        raise SweepError(f"cannot open storage {shown!r}: {first}") from None
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """Everything a worker process needs (picklable for multiprocessing's spawn)."""
+
+    out_dir: str
+    storage: str | None
+    study_name: str
+    sampler: str
+    seed: int
+    trials: int
+    base: TrainConfig
+    space: tuple[Range, ...]
+    quiet: bool = False  # no line per finished trial
+
+
+def _counted(trial, optuna) -> bool:
+    return not (trial.state == optuna.trial.TrialState.FAIL and trial.user_attrs.get("interrupted"))
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path):
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no local lock (the surplus check still bounds N)
+        yield
+        return
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _ask(study, spec: SweepSpec, optuna, distributions):
+    """A new trial, or None once the study holds `spec.trials` trials."""
+    with _file_lock(Path(spec.out_dir) / ".ask.lock"):
+        if sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False)) >= spec.trials:
+            return None
+        trial = study.ask(distributions)
+    if trial.number >= spec.trials + _uncounted(study, optuna):  # another machine got there first
+        trial.set_user_attr("surplus", True)
+        study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+        return None
+    return trial
+
+
+def _uncounted(study, optuna) -> int:
+    return sum(not _counted(t, optuna) for t in study.get_trials(deepcopy=False))
+
+
+def run_trial(spec: SweepSpec, params: dict[str, float], number: int) -> tuple[float | None, dict[str, Any]]:
+    """Train one trial; returns (objective or None if it failed, user attributes)."""
+    from norml.config import validate
+    from norml.training.train import NonFiniteError, train
+
+    run_dir = Path(spec.out_dir) / "trials" / f"{number:03d}"
+    attrs: dict[str, Any] = {"run_dir": str(run_dir)}
+    start = time.perf_counter()
+    try:
+        config = validate(spec.base.replace(**params))
+        attrs["config"] = config.to_dict()
+        result = train(config, run_dir, force=True)
+        value = result.metrics[-1].get("eval_post_return") if result.metrics else None
+        if value is None or not math.isfinite(value):
+            attrs["error"] = f"non-finite or missing eval_post_return at the last iteration ({value})"
+            value = None
+    except NonFiniteError as exc:
+        attrs["error"], value = str(exc), None
+    except ConfigError as exc:
+        attrs["error"], value = f"invalid config: {exc}", None
+    attrs["seconds"] = round(time.perf_counter() - start, 2)
+    return value, attrs
+
+
+def worker_main(spec: SweepSpec, worker: int) -> int:
+    """Run trials until the study holds `spec.trials`; one line per finished trial."""
+    optuna = import_optuna()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(
+        study_name=spec.study_name,
+        storage=open_storage(spec.storage, Path(spec.out_dir)),
+        sampler=make_sampler(spec.sampler, spec.seed, worker),
+    )
+    distributions = _distributions(optuna, {r.name: r for r in spec.space})
+    while True:
+        trial = _ask(study, spec, optuna, distributions)
+        if trial is None:
+            return 0
+        try:
+            value, attrs = run_trial(spec, dict(trial.params), trial.number)
+        except KeyboardInterrupt:
+            trial.set_user_attr("interrupted", True)
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            raise
+        except Exception as exc:  # a bug in one trial must not end the sweep
+            value, attrs = None, {"error": f"{type(exc).__name__}: {exc}"}
+        for key, v in attrs.items():
+            trial.set_user_attr(key, v)
+        shown = ", ".join(f"{k}={v:.4g}" for k, v in trial.params.items())
+        if value is None:
+            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            line = f"trial {trial.number}: failed ({attrs.get('error')}) [{shown}]"
+        else:
+            study.tell(trial, value)
+            line = f"trial {trial.number}: objective {value:.4f} [{shown}] in {attrs['seconds']:.1f} s"
+        if not spec.quiet:
+            print(line, flush=True)
+
+
+def _worker_entry(spec: SweepSpec, worker: int) -> None:  # a spawned process
+    try:
+        code = worker_main(spec, worker)
+    except KeyboardInterrupt:
+        code = 130
+    except Exception as exc:
+        print(f"norml: sweep worker {worker}: error: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    sys.exit(code)
