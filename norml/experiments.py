@@ -79,16 +79,15 @@ class ExperimentError(NormlError, ValueError):
 
 
 def _state_of(out: Path, seeds: tuple[int, ...], iterations: int) -> str:
-    """'done', 'resume' or 'start' for one algorithm's seed directories."""
-    from norml.training import checkpoint
-    from norml.training.train import seed_dir
+    """'done', 'resume', 'start' or 'restart' (begun, no checkpoint yet) for one algorithm's seed directories."""
+    from norml import run_dir
 
     steps = []
     for s in seeds:
-        available = checkpoint.available(seed_dir(out, s))
-        if not available:
-            return "start" if not any(seed_dir(out, t).exists() for t in seeds) else "restart"
-        steps.append(available[-1])
+        reached = run_dir.reached(run_dir.seed_dir(out, s))
+        if reached is None:
+            return "start" if not any(run_dir.seed_dir(out, t).exists() for t in seeds) else "restart"
+        steps.append(reached)
     return "done" if min(steps) >= iterations else "resume"
 
 

@@ -44,6 +44,7 @@ def add_parsers(sub) -> None:
 
 def _resolve_resume(args, file_fields, overrides):
     """The config and the seeds of the run being resumed (one run dir, or seed_<s>/ dirs)."""
+    from norml import run_dir
     from norml.config import apply_overrides, validate
     from norml.training import checkpoint
 
@@ -52,16 +53,9 @@ def _resolve_resume(args, file_fields, overrides):
         raise CliError("--resume continues a run in its own directory; drop --out")
     if args.network or args.seeds:
         raise CliError("--network and --seeds are fixed by the run being resumed; drop them")
-    seed_dirs = sorted(out.glob("seed_*"), key=lambda p: p.name)
-    seeds = None
-    probe = out
-    if seed_dirs and not (out / checkpoint.CHECKPOINT_DIR).exists():
-        try:
-            seeds = sorted(int(p.name[len("seed_") :]) for p in seed_dirs)
-        except ValueError:
-            raise CliError(f"{str(out)!r} holds seed directories with bad names") from None
-        probe = seed_dirs[0]
-    meta = checkpoint.read_meta(checkpoint.latest_dir(probe))
+    seeds = run_dir.seeds(out)  # None: a single run
+    probe = run_dir.seed_dir(out, seeds[0]) if seeds else out
+    meta = checkpoint.read_meta(run_dir.latest_dir(probe))
     stored = checkpoint.config_of(meta)
     for key, value in (("env", args.env), ("algo", args.algo)):
         if value is not None and value != getattr(stored, key):
@@ -72,7 +66,8 @@ def _resolve_resume(args, file_fields, overrides):
 
 def run(args) -> int:
     from norml.presets import resolve_config
-    from norml.training.train import prepare_run_dir, seed_dir, train, train_seeds
+    from norml.run_dir import prepare, seed_dir
+    from norml.training.train import train, train_seeds
 
     file_fields = load_config_file(args.config) if args.config else {}
     overrides = config_overrides(args)
@@ -92,7 +87,7 @@ def run(args) -> int:
         )
         # refuse a used or unwritable directory before any work
         for path in [seed_dir(out, s) for s in seeds] if seeds else [out]:
-            prepare_run_dir(path, args.force)
+            prepare(path, args.force)
     bar = None
     if not args.quiet:
         from tqdm import tqdm

@@ -1,17 +1,17 @@
 """Finding and reading run directories: a run is config.json ({"config": {...}}) and metrics.jsonl.
 
-The seeds of an (env, algo) group are its runs. Checkpoints are read here too, with their
-errors turned into FiguresError.
+The seeds of an (env, algo) group are its runs. Files are read through norml.run_dir (its crash
+rules for metrics.jsonl); checkpoints are read here too; their errors turn into FiguresError.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from norml import run_dir
 from norml.algorithms import ALGORITHMS
-from norml.config import ConfigError, TrainConfig
+from norml.config import TrainConfig
 from norml.errors import NormlError
 
 ALGO_ORDER = ("norml", "maml-laf", "maml-offset", "maml", "dr")
@@ -56,40 +56,13 @@ def load_run(path: str | Path) -> Run:
     """A run directory's config and metrics rows; FiguresError if it cannot be read."""
     path = Path(path)
     try:
-        meta = json.loads((path / "config.json").read_text())
-    except OSError as exc:
-        raise FiguresError(f"run {str(path)!r}: cannot read config.json ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise FiguresError(f"run {str(path)!r}: config.json is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
-        raise FiguresError(f'run {str(path)!r}: config.json has no "config" object')
-    try:
-        config = TrainConfig.from_dict(meta["config"])
-    except (ConfigError, ValueError) as exc:
-        raise FiguresError(f"run {str(path)!r}: config.json holds an invalid config ({exc})") from None
-    metrics_path = path / "metrics.jsonl"
-    try:
-        lines = metrics_path.read_text().splitlines()
-    except OSError as exc:
-        raise FiguresError(f"run {str(path)!r}: cannot read metrics.jsonl ({exc.strerror})") from None
-    rows = []
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            if number == len(lines):
-                break  # a last line cut by a crash: the rows before it stand
-            raise FiguresError(f"run {str(path)!r}: metrics.jsonl line {number} is not valid JSON") from None
-        if not isinstance(row, dict) or not isinstance(row.get("iteration"), int):
-            raise FiguresError(f'run {str(path)!r}: metrics.jsonl line {number} has no integer "iteration"')
-        rows.append(row)
-    return Run(path, config, rows)
+        return Run(path, run_dir.read_config(path), run_dir.read_metrics(path))
+    except run_dir.RunDirError as exc:
+        raise FiguresError(str(exc)) from None
 
 
 def _is_run(path: Path) -> bool:
-    return (path / "config.json").is_file()
+    return run_dir.is_run(path)
 
 
 def _runs_below(root: Path) -> list[Path]:
@@ -154,28 +127,20 @@ def load_checkpoint(run: Run, step: int | None = None):
     from norml.training import checkpoint
 
     try:
-        path = (
-            checkpoint.latest_dir(run.path)
-            if step is None
-            else run.path / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step)
-        )
+        path = run_dir.latest_dir(run.path) if step is None else run_dir.step_dir(run.path, step)
         state, _ = checkpoint.load(path, run.config)
-    except checkpoint.CheckpointError as exc:
+    except run_dir.CheckpointError as exc:
         raise FiguresError(str(exc)) from None
     return state, int(state.iteration)
 
 
 def has_checkpoint(run: Run) -> bool:
-    from norml.training import checkpoint
-
-    return (run.path / checkpoint.CHECKPOINT_DIR / checkpoint.LATEST).is_file()
+    return run_dir.has_checkpoint(run.path)
 
 
 def available_checkpoints(run: Run) -> list[int]:
     """The iterations of the run's kept checkpoints, in order."""
-    from norml.training import checkpoint
-
-    return checkpoint.available(run.path)
+    return run_dir.available(run.path)
 
 
 def first_with_checkpoint(groups: dict[str, list[Run]], algos: tuple[str, ...]) -> dict[str, Run]:

@@ -1,6 +1,6 @@
 """Checkpoints of the full training state: arrays in .npz, everything else in JSON.
 
-Layout of a run directory's `checkpoints/`:
+Layout of a run directory's `checkpoints/` (owned by norml.run_dir, whose names are re-exported here):
     step_000010/arrays.npz   every leaf of TrainState (params, Adam state, RNG key data), by path
     step_000010/meta.json    iteration, config, package version, leaf shapes/dtypes, sha256 of arrays
     latest                   the name of the newest complete checkpoint (replaced atomically)
@@ -13,7 +13,6 @@ algorithm and every leaf's path, shape and dtype against the state the config bu
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
@@ -26,17 +25,39 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
-from norml.errors import NormlError
-from norml.fsutil import write_bytes_atomic, write_bytes_synced, write_dir_atomic
+from norml.fsutil import write_bytes_synced, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
+from norml.run_dir import CHECKPOINTS as CHECKPOINT_DIR
+from norml.run_dir import (
+    LATEST,
+    STEP_PREFIX,
+    CheckpointError,
+    available,
+    checkpoints_dir,
+    latest_dir,
+    set_latest,
+    step_dir,
+    step_name,
+)
+
+__all__ = [
+    "CHECKPOINT_DIR",
+    "FORMAT_VERSION",
+    "LATEST",
+    "CheckpointError",
+    "available",
+    "config_of",
+    "decode_tree",
+    "encode_tree",
+    "latest_dir",
+    "load",
+    "read_meta",
+    "save",
+    "set_latest",
+    "step_name",
+]
 
 FORMAT_VERSION = 1
-CHECKPOINT_DIR = "checkpoints"
-LATEST = "latest"
-
-
-class CheckpointError(NormlError, ValueError):
-    """A checkpoint that is missing, damaged or incompatible; the message says which."""
 
 
 def _leaf_name(path) -> str:
@@ -94,18 +115,9 @@ def decode_tree(payload: bytes, sha256: str | None, template, where: str, error:
 write_file = write_bytes_synced
 
 
-def step_name(iteration: int) -> str:
-    return f"step_{iteration:06d}"
-
-
-def set_latest(run_dir: str | Path, step: str) -> None:
-    """Point `checkpoints/latest` at the checkpoint directory `step`, atomically and durably."""
-    write_bytes_atomic(Path(run_dir) / CHECKPOINT_DIR / LATEST, step.encode(), sync_dir=True)
-
-
 def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int = 3) -> Path:
     """Write the checkpoint of `state` atomically and point `latest` at it; keep the newest `keep`."""
-    root = Path(run_dir) / CHECKPOINT_DIR
+    root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     iteration = int(state.iteration)
     payload, record = encode_tree(state._replace(key=jax.random.key_data(state.key)))
@@ -116,35 +128,13 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
         "config": config.to_dict(),
         **record,
     }
-    final = root / step_name(iteration)
+    final = step_dir(run_dir, iteration)
     # a re-run of the same step (after a resume) replaces it whole
     write_dir_atomic(final, {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}, write_file)
     set_latest(run_dir, final.name)
-    for old in sorted(p for p in root.glob("step_*") if p.is_dir())[:-keep] if keep > 0 else []:
+    for old in sorted(p for p in root.glob(STEP_PREFIX + "*") if p.is_dir())[:-keep] if keep > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
     return final
-
-
-def available(run_dir: str | Path) -> list[int]:
-    """Iterations of the complete checkpoints in a run directory, oldest first."""
-    root = Path(run_dir) / CHECKPOINT_DIR
-    steps = []
-    for p in root.glob("step_*"):
-        if (p / "meta.json").is_file() and (p / "arrays.npz").is_file():
-            with contextlib.suppress(ValueError):  # a stray step_<not a number>
-                steps.append(int(p.name[len("step_") :]))
-    return sorted(steps)
-
-
-def latest_dir(run_dir: str | Path) -> Path:
-    root = Path(run_dir) / CHECKPOINT_DIR
-    pointer = root / LATEST
-    if not pointer.is_file():
-        raise CheckpointError(f"no checkpoint in {str(run_dir)!r} (missing {CHECKPOINT_DIR}/{LATEST})")
-    name = pointer.read_text().strip()
-    if not name.startswith("step_") or "/" in name or not (root / name).is_dir():
-        raise CheckpointError(f"{CHECKPOINT_DIR}/{LATEST} in {str(run_dir)!r} points to a missing checkpoint {name!r}")
-    return root / name
 
 
 def read_meta(checkpoint: Path) -> dict[str, Any]:

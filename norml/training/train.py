@@ -7,11 +7,7 @@ reuses the same compiled program.
 
 from __future__ import annotations
 
-import importlib.metadata
-import json
 import math
-import platform
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -21,11 +17,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import norml
+from norml import run_dir
 from norml.config import TrainConfig
-from norml.errors import NonFiniteError, NormlError
-from norml.fsutil import writable_dir_problem, write_text_atomic
+from norml.errors import NonFiniteError
 from norml.learner import MetaLearner, TrainState
+
+# the run directory's names, importable from here as before
+from norml.run_dir import RECORDED_PACKAGES as RECORDED_PACKAGES
+from norml.run_dir import RunDirError as RunDirError
+from norml.run_dir import package_versions as package_versions
+from norml.run_dir import run_metadata as run_metadata
+from norml.run_dir import seed_dir as seed_dir
 from norml.statistics import per_task_mean_and_ci
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
@@ -52,10 +54,6 @@ def _first_nonfinite(rows: list[dict]) -> tuple[int, str] | None:
         if not row["parameters_finite"]:
             return index, "the meta-parameters after the update"
     return None
-
-
-class RunDirError(NormlError, ValueError):
-    """The output directory cannot be used (it exists, or cannot be written)."""
 
 
 @dataclass
@@ -132,45 +130,13 @@ def _compiler_options() -> dict | None:
 
 
 def prepare_run_dir(out_dir: str | Path, force: bool) -> Path:
-    out = Path(out_dir)
-    if out.is_dir() and (out / "config.json").exists() and not force:
-        raise RunDirError(f"run directory {str(out)!r} already holds a run; choose another --out or pass --force")
-    problem = writable_dir_problem(out, "output directory")
-    if problem:
-        raise RunDirError(problem)
-    return out
+    """The directory for a new run (see `norml.run_dir.prepare`)."""
+    return run_dir.prepare(out_dir, force)
 
 
 def write_run_metadata(out: Path, config: TrainConfig) -> None:
     """DIR/config.json: the resolved config and the versions it ran with (replaced atomically)."""
-    write_text_atomic(out / "config.json", json.dumps(run_metadata(config), indent=2) + "\n")
-
-
-# the installed versions recorded in config.json: what a run's numbers depend on
-RECORDED_PACKAGES = ("jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium")
-
-
-def package_versions(names: tuple[str, ...] = RECORDED_PACKAGES) -> dict[str, str]:
-    """name -> installed version (from the distribution's metadata), or 'not installed'."""
-    versions = {}
-    for name in names:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
-
-
-def run_metadata(config: TrainConfig) -> dict:
-    return {
-        "norml_version": norml.__version__,
-        "jax_version": jax.__version__,
-        "versions": package_versions(),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "backend": jax.default_backend(),
-        "config": config.to_dict(),
-    }
+    run_dir.write_config(out, config)
 
 
 EVAL_SEED = 1_000_003  # evaluation draws its own randomness: it never shifts training's RNG
@@ -268,20 +234,6 @@ def _seed_state(state: TrainState, index: int) -> TrainState:
     return jax.tree_util.tree_map(lambda a: a[index], state)
 
 
-def _read_metrics(path: Path, upto: int) -> list[dict]:
-    rows = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                break  # a line cut by a crash: everything after it is redone
-            if row.get("iteration", upto + 1) > upto:
-                break
-            rows.append(row)
-    return rows
-
-
 class _RunLog:
     """One run directory's metrics.jsonl, cumulative counters and checkpoints (or memory only)."""
 
@@ -290,13 +242,12 @@ class _RunLog:
         self.metrics = list(kept)
         self.env_steps = kept[-1]["env_steps"] if kept else 0
         self.wall_offset = kept[-1]["wall_time"] if kept else 0.0
-        self.metrics_path = out / "metrics.jsonl" if out is not None else None
-        if self.metrics_path is not None and not append:
-            self.metrics_path.write_text("")
+        if out is not None and not append:
+            run_dir.start_metrics(out)
         self.loggers = make_loggers(out, config)
 
     def write(self, rows: list[dict], elapsed: float) -> None:
-        lines = []
+        written = []
         for row in rows:
             del row["parameters_finite"]
             row["env_steps_per_second"] = round(int(row["env_steps"]) / max(row["time_per_iteration"], 1e-12))
@@ -306,12 +257,11 @@ class _RunLog:
             ordered = {k: row[k] for k in ("iteration", "pre_return", "post_return", "env_steps", "wall_time")}
             ordered.update({k: v for k, v in row.items() if k not in ordered})
             self.metrics.append(ordered)
-            lines.append(json.dumps(ordered) + "\n")
+            written.append(ordered)
             for logger in self.loggers:
                 logger.log(ordered)
-        if self.metrics_path is not None:
-            with open(self.metrics_path, "a") as file:  # appended and closed (so flushed) once per chunk
-                file.write("".join(lines))
+        if self.out is not None:
+            run_dir.append_metrics(self.out, written)  # appended and closed (so flushed) once per chunk
 
     def checkpoint(self, state: TrainState) -> None:
         done, c = int(state.iteration), self.config
@@ -334,19 +284,14 @@ def _open_run(out: Path | None, config: TrainConfig, force: bool, resume: bool) 
         return None, []
     if out is None:
         raise RunDirError("resume needs the run directory")
-    state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
-    kept = _read_metrics(out / "metrics.jsonl", int(state.iteration))
-    if len(kept) != int(state.iteration):
-        raise RunDirError(
-            f"metrics.jsonl in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {int(state.iteration)}"
-        )
+    state, _ = checkpoint.load(run_dir.latest_dir(out), config)
+    kept = run_dir.metrics_for_resume(out, int(state.iteration))
     write_run_metadata(out, config)  # overrides given on resume are recorded
-    write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
     return state, kept
 
 
 def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, seed: int | None) -> NonFiniteError:
-    good = checkpoint.available(out) if out is not None else []
+    good = run_dir.available(out) if out is not None else []
     where = f"; the last good checkpoint is step {good[-1]}" if good else ""
     resume_dir = out.parent if seed is not None and out is not None else out  # seeds resume together
     hint = f" (resume with: norml train --resume {resume_dir} --outer-lr SMALLER)" if good else ""
@@ -420,10 +365,6 @@ def train(
     return _train([config], [out], force, resume, on_chunk, several=False)[0]
 
 
-def seed_dir(out_dir: str | Path, seed: int) -> Path:
-    return Path(out_dir) / f"seed_{seed}"
-
-
 def train_seeds(
     config: TrainConfig,
     seeds: list[int],
@@ -442,14 +383,10 @@ def train_seeds(
         raise RunDirError(f"seeds must be distinct and at least one, got {seeds}")
     configs = [config.replace(seed=s) for s in seeds]
     outs = [seed_dir(out_dir, s) if out_dir is not None else None for s in seeds]
-    if resume:
-        dirs = [o for o in outs if o is not None]  # all of them, or none without out_dir
-        common = set.intersection(*(set(checkpoint.available(o)) for o in dirs)) if dirs else set()
-        if not common:
+    if resume:  # every seed points at their common step, so each resumes from the same iteration
+        if out_dir is None:
             raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
-        step = checkpoint.step_name(max(common))
-        for o in dirs:  # point every seed at the common step, so each resumes from the same iteration
-            checkpoint.set_latest(o, step)
+        run_dir.align_seeds(out_dir, seeds)
     return _train(configs, outs, force, resume, on_chunk, several=True)
 
 

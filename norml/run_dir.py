@@ -1,0 +1,290 @@
+"""The run directory: the one place that knows its files and their rules.
+
+    DIR/config.json               {"config": {...}, "norml_version": ..., "versions": {...}, ...}
+    DIR/metrics.jsonl             one JSON row per iteration, appended chunk by chunk
+    DIR/checkpoints/step_<i>/     one checkpoint (its bytes: norml.training.checkpoint)
+    DIR/checkpoints/latest        the name of the newest complete checkpoint
+    DIR/seed_<s>/                 a multi-seed run: each seed is a run directory of its own
+
+Crash rules of metrics.jsonl, the same for every reader: rows are appended whole, so a crash
+can only cut the last line; a last line that is not valid JSON ends the rows, the rows before
+it stand. Any other line that is not a JSON row with an integer "iteration" is damage and an
+error, unless it lies past `upto` (rows after a resume's checkpoint are dropped and redone).
+
+Training, figures, experiments, the command line and deploy read and write run directories
+through this module; checkpoint.py owns the bytes of a checkpoint (save/load of states).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import json
+import platform
+import sys
+from pathlib import Path
+from typing import Any
+
+import norml
+from norml.config import TrainConfig
+from norml.errors import NormlError
+from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
+
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+CHECKPOINTS = "checkpoints"
+LATEST = "latest"
+STEP_PREFIX = "step_"
+SEED_PREFIX = "seed_"
+CHECKPOINT_FILES = ("meta.json", "arrays.npz")
+# the installed versions recorded in config.json: what a run's numbers depend on
+RECORDED_PACKAGES = ("jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium")
+
+
+class RunDirError(NormlError, ValueError):
+    """A run directory that cannot be used or read (it exists, cannot be written, or is damaged)."""
+
+
+class CheckpointError(NormlError, ValueError):
+    """A checkpoint that is missing, damaged or incompatible; the message says which."""
+
+
+def _where(path: Path) -> str:
+    return f"run {str(path)!r}"
+
+
+# ---------------------------------------------------------------------------------- config.json
+def is_run(path: str | Path) -> bool:
+    """Whether `path` holds a run (a config.json)."""
+    return (Path(path) / CONFIG).is_file()
+
+
+def prepare(out_dir: str | Path, force: bool) -> Path:
+    """The directory for a new run; RunDirError if it holds a run (without `force`) or is unwritable."""
+    out = Path(out_dir)
+    if out.is_dir() and (out / CONFIG).exists() and not force:
+        raise RunDirError(f"run directory {str(out)!r} already holds a run; choose another --out or pass --force")
+    problem = writable_dir_problem(out, "output directory")
+    if problem:
+        raise RunDirError(problem)
+    return out
+
+
+def package_versions(names: tuple[str, ...] = RECORDED_PACKAGES) -> dict[str, str]:
+    """name -> installed version (from the distribution's metadata), or 'not installed'."""
+    versions = {}
+    for name in names:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def run_metadata(config: TrainConfig) -> dict[str, Any]:
+    """config.json's content: the resolved config and the versions it runs with."""
+    import jax
+
+    return {
+        "norml_version": norml.__version__,
+        "jax_version": jax.__version__,
+        "versions": package_versions(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "backend": jax.default_backend(),
+        "config": config.to_dict(),
+    }
+
+
+def write_config(out: str | Path, config: TrainConfig) -> None:
+    """DIR/config.json: the resolved config and the versions it ran with (replaced atomically)."""
+    write_text_atomic(Path(out) / CONFIG, json.dumps(run_metadata(config), indent=2) + "\n")
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """config.json as stored (its "config" an object); RunDirError if it cannot be read."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / CONFIG).read_text())
+    except OSError as exc:
+        raise RunDirError(f"{_where(path)}: cannot read {CONFIG} ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise RunDirError(f"{_where(path)}: {CONFIG} is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise RunDirError(f'{_where(path)}: {CONFIG} has no "config" object')
+    return meta
+
+
+def read_config(path: str | Path) -> TrainConfig:
+    """The run's config (older fields migrated by `TrainConfig.from_dict`); RunDirError if unusable."""
+    try:
+        return TrainConfig.from_dict(read_metadata(path)["config"])
+    except RunDirError:
+        raise
+    except ValueError as exc:  # a ConfigError too
+        raise RunDirError(f"{_where(Path(path))}: {CONFIG} holds an invalid config ({exc})") from None
+
+
+# ---------------------------------------------------------------------------------- metrics.jsonl
+def read_metrics(path: str | Path, upto: int | None = None) -> list[dict[str, Any]]:
+    """The rows of DIR/metrics.jsonl under the crash rules above; with `upto`, those up to that iteration.
+
+    RunDirError if the file cannot be read or a line before the end (and before `upto`) is damaged.
+    """
+    path = Path(path)
+    try:
+        lines = (path / METRICS).read_text().splitlines()
+    except OSError as exc:
+        raise RunDirError(f"{_where(path)}: cannot read {METRICS} ({exc.strerror})") from None
+    rows: list[dict[str, Any]] = []
+    for number, line in enumerate(lines, 1):
+        if upto is not None and rows and rows[-1]["iteration"] >= upto:
+            break  # what follows is past `upto`: dropped, so its state does not matter
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break  # a last line cut by a crash: the rows before it stand
+            raise RunDirError(f"{_where(path)}: {METRICS} line {number} is not valid JSON") from None
+        if not isinstance(row, dict) or not isinstance(row.get("iteration"), int):
+            raise RunDirError(f'{_where(path)}: {METRICS} line {number} has no integer "iteration"')
+        if upto is not None and row["iteration"] > upto:
+            break
+        rows.append(row)
+    return rows
+
+
+def _lines(rows: list[dict[str, Any]]) -> str:
+    return "".join(json.dumps(row) + "\n" for row in rows)
+
+
+def start_metrics(out: str | Path) -> None:
+    """An empty DIR/metrics.jsonl for a new run."""
+    (Path(out) / METRICS).write_text("")
+
+
+def append_metrics(out: str | Path, rows: list[dict[str, Any]]) -> None:
+    """Append `rows`, in one write that is closed (so flushed) before returning."""
+    with open(Path(out) / METRICS, "a") as file:
+        file.write(_lines(rows))
+
+
+def metrics_for_resume(out: str | Path, iteration: int) -> list[dict[str, Any]]:
+    """The rows up to a resume's checkpoint `iteration`, the file cut back to them (atomically).
+
+    RunDirError unless there is exactly one row per iteration up to it.
+    """
+    out = Path(out)
+    kept = read_metrics(out, upto=iteration) if (out / METRICS).exists() else []
+    if len(kept) != iteration:
+        raise RunDirError(f"{METRICS} in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {iteration}")
+    write_text_atomic(out / METRICS, _lines(kept))
+    return kept
+
+
+# ---------------------------------------------------------------------------------- checkpoints
+def step_name(iteration: int) -> str:
+    return f"{STEP_PREFIX}{iteration:06d}"
+
+
+def checkpoints_dir(path: str | Path) -> Path:
+    return Path(path) / CHECKPOINTS
+
+
+def set_latest(path: str | Path, step: str) -> None:
+    """Point `checkpoints/latest` at the checkpoint directory `step`, atomically and durably."""
+    write_bytes_atomic(checkpoints_dir(path) / LATEST, step.encode(), sync_dir=True)
+
+
+def available(path: str | Path) -> list[int]:
+    """Iterations of the complete checkpoints in a run directory, oldest first."""
+    steps = []
+    for p in checkpoints_dir(path).glob(STEP_PREFIX + "*"):
+        if all((p / name).is_file() for name in CHECKPOINT_FILES):
+            with contextlib.suppress(ValueError):  # a stray step_<not a number>
+                steps.append(int(p.name[len(STEP_PREFIX) :]))
+    return sorted(steps)
+
+
+def has_checkpoint(path: str | Path) -> bool:
+    """Whether the run has a `latest` pointer."""
+    return (checkpoints_dir(path) / LATEST).is_file()
+
+
+def latest_dir(path: str | Path) -> Path:
+    """The checkpoint directory `latest` points to; CheckpointError if there is none."""
+    root = checkpoints_dir(path)
+    pointer = root / LATEST
+    if not pointer.is_file():
+        raise CheckpointError(f"no checkpoint in {str(path)!r} (missing {CHECKPOINTS}/{LATEST})")
+    name = pointer.read_text().strip()
+    if not name.startswith(STEP_PREFIX) or "/" in name or not (root / name).is_dir():
+        raise CheckpointError(f"{CHECKPOINTS}/{LATEST} in {str(path)!r} points to a missing checkpoint {name!r}")
+    return root / name
+
+
+def step_dir(path: str | Path, iteration: int) -> Path:
+    """The checkpoint directory of `iteration` (not checked)."""
+    return checkpoints_dir(path) / step_name(iteration)
+
+
+def checkpoint_dir(path: str | Path, iteration: int | None = None) -> Path:
+    """The latest checkpoint, or that of `iteration`; CheckpointError naming those there are if missing."""
+    if iteration is None:
+        return latest_dir(path)
+    step = step_dir(path, int(iteration))
+    if not (step / CHECKPOINT_FILES[0]).is_file():
+        have = ", ".join(map(str, available(path))) or "none"
+        raise CheckpointError(f"{str(path)!r} has no checkpoint at iteration {iteration} (available: {have})")
+    return step
+
+
+def reached(path: str | Path) -> int | None:
+    """The iteration of the run's newest complete checkpoint, None without one."""
+    steps = available(path)
+    return steps[-1] if steps else None
+
+
+# ---------------------------------------------------------------------------------- seeds
+def seed_dir(out_dir: str | Path, seed: int) -> Path:
+    """The run directory of `seed` in a multi-seed run."""
+    return Path(out_dir) / f"{SEED_PREFIX}{seed}"
+
+
+def seeds(out_dir: str | Path) -> list[int] | None:
+    """The seeds of a multi-seed run directory (its seed_<s>/ directories), sorted; None for a
+    single run (no seed_<s>/ directories, or checkpoints of its own).
+
+    RunDirError if a seed directory's name is not seed_<integer>.
+    """
+    out = Path(out_dir)
+    found = sorted(p.name for p in out.glob(SEED_PREFIX + "*") if p.is_dir())
+    if not found or checkpoints_dir(out).exists():
+        return None
+    numbers, bad = [], []
+    for name in found:
+        try:
+            numbers.append(int(name[len(SEED_PREFIX) :]))
+        except ValueError:
+            bad.append(name)
+    if bad:
+        raise RunDirError(
+            f"{str(out)!r} holds seed directories with bad names: {', '.join(bad)} (expected {SEED_PREFIX}<integer>)"
+        )
+    return sorted(numbers)
+
+
+def align_seeds(out_dir: str | Path, seed_list: list[int]) -> int:
+    """Point every seed's `latest` at their newest common checkpoint; returns its iteration.
+
+    Seeds resume together, so each must resume from the same iteration; RunDirError if none is common.
+    """
+    dirs = [seed_dir(out_dir, s) for s in seed_list]
+    common = set.intersection(*(set(available(d)) for d in dirs)) if dirs else set()
+    if not common:
+        raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
+    for d in dirs:
+        set_latest(d, step_name(max(common)))
+    return max(common)
