@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import norml
+from norml import run_dir
 from norml.config import TrainConfig
 from norml.errors import NormlError
 from norml.fsutil import write_dir_atomic
@@ -396,12 +397,5 @@ def load(path: str | Path, checkpoint: int | None = None) -> Agent | AdaptedPoli
         if checkpoint is not None:
             raise DeployError(f"{str(path)!r} is an adapted policy: it has no checkpoints to choose from")
         return AdaptedPolicy.load(path)
-    if checkpoint is None:
-        step = ckpt.latest_dir(path)
-    else:
-        step = path / ckpt.CHECKPOINT_DIR / ckpt.step_name(int(checkpoint))
-        if not (step / "meta.json").is_file():
-            have = ", ".join(map(str, ckpt.available(path))) or "none"
-            raise ckpt.CheckpointError(f"{str(path)!r} has no checkpoint at iteration {checkpoint} (available: {have})")
-    state, config = ckpt.load(step)
+    state, config = ckpt.load(run_dir.checkpoint_dir(path, checkpoint))
     return Agent(state, config, path)
