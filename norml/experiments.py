@@ -4,11 +4,17 @@ An experiment is a list of (algorithm, seeds) trainings on one env with the pres
 vmapped multi-seed programs into `OUT/ALGO/seed_<s>/`, followed by `norml figures` on OUT.
 Re-running the same command resumes: finished trainings are skipped, interrupted ones resume
 from their checkpoints, missing ones start.
+
+Over machines: a training unit is one (algorithm, seed) pair. `shard=(I, N)` trains only the
+I-th (0-based) of N disjoint parts of the units (`shard_units`) and draws no figures; each
+algorithm's seeds of the shard still train as one vmapped program, into the same
+`OUT/ALGO/seed_<s>/` an unsharded run writes. A later pass without a shard skips every seed
+already finished, resumes or starts the others, and draws the figures.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,20 +81,56 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 
 class ExperimentError(NormlError, ValueError):
-    """An unknown experiment name; the message lists the experiments."""
+    """An unknown experiment name (the message lists the experiments), or a shard that does not exist."""
 
 
-def _state_of(out: Path, seeds: tuple[int, ...], iterations: int) -> str:
-    """'done', 'resume', 'start' or 'restart' (begun, no checkpoint yet) for one algorithm's seed directories."""
+Unit = tuple[str, int]  # one training of an experiment: (algorithm, seed)
+
+
+def experiment_units(exp: Experiment, seeds: Sequence[int] | None = None) -> list[Unit]:
+    """Every (algorithm, seed) training of `exp` (with `seeds` replacing its seeds), sorted."""
+    return sorted((algo, s) for algo in exp.algos for s in (seeds or exp.seeds))
+
+
+def shard_units(units: Sequence[Unit], index: int, count: int) -> list[Unit]:
+    """The `index`-th (0-based) of `count` disjoint parts of `units`: round-robin over the sorted units.
+
+    A pure function of the units and `count`: shards 0..count-1 together hold every unit exactly
+    once, and their sizes differ by at most one (a shard is empty when count > len(units)).
+    """
+    if count < 1 or not 0 <= index < count:
+        raise ExperimentError(f"shard {index}/{count} does not exist: need 0 <= I < N and N >= 1 (0-based I)")
+    ordered = sorted(set(units))
+    if len(ordered) != len(units):
+        raise ExperimentError("the units to shard must be distinct")
+    return ordered[index::count]
+
+
+def _seed_plan(
+    target: Path, seeds: Sequence[int], iterations: int
+) -> tuple[list[int], list[tuple[int | None, list[int]]]]:
+    """One algorithm's seeds: (those finished, groups of the others that train together).
+
+    A group is (the checkpoint iteration its seeds resume from, its seeds), or (None, seeds) for
+    seeds with no checkpoint (never begun, or begun and cut before one: started anew). Seeds of
+    one vmapped program resume from one common iteration, so a finished seed is never put back
+    into training, and seeds cut at different iterations resume in separate programs.
+    """
     from norml import run_dir
 
-    steps = []
+    done: list[int] = []
+    groups: dict[int | None, list[int]] = {}
     for s in seeds:
-        reached = run_dir.reached(run_dir.seed_dir(out, s))
-        if reached is None:
-            return "start" if not any(run_dir.seed_dir(out, t).exists() for t in seeds) else "restart"
-        steps.append(reached)
-    return "done" if min(steps) >= iterations else "resume"
+        reached = run_dir.reached(run_dir.seed_dir(target, s))
+        if reached is not None and reached >= iterations:
+            done.append(s)
+        else:
+            groups.setdefault(reached, []).append(s)
+    return done, sorted(groups.items(), key=lambda group: -1 if group[0] is None else group[0])
+
+
+def _names(seeds: Sequence[int]) -> str:
+    return ", ".join(map(str, seeds))
 
 
 def run_experiment(
@@ -98,10 +140,14 @@ def run_experiment(
     log: Callable[[str], None] = print,
     overrides: dict[str, Any] | None = None,
     seeds: tuple[int, ...] | None = None,
+    shard: tuple[int, int] | None = None,
 ) -> dict:
     """Train what experiment `name` needs (resuming what exists) and draw its figures.
 
     `seeds` replaces the experiment's seeds (each algorithm trains them in one vmapped program).
+    `shard=(I, N)` trains only `shard_units(units, I, N)` and draws nothing; every shard and the
+    final pass must be given the same `seeds`, `iterations` and `overrides`.
+    Returns {"experiment", "out", "figures", "shard", "units" (this pass's), "trained"}.
     """
     from norml.figures import make_figures
     from norml.presets import resolve_config
@@ -111,23 +157,50 @@ def run_experiment(
         raise ExperimentError(f"unknown experiment {name!r}; choose one of: {', '.join(EXPERIMENTS)}")
     exp = EXPERIMENTS[name]
     out = Path(out_dir or Path("experiments") / name)
-    out.mkdir(parents=True, exist_ok=True)
     seeds = tuple(seeds or exp.seeds)
+    units = experiment_units(exp, seeds)
+    total = len(units)
+    if shard is not None:
+        units = shard_units(units, *shard)
+    result: dict[str, Any] = {
+        "experiment": name,
+        "out": str(out),
+        "figures": [],
+        "shard": shard,
+        "units": units,
+        "trained": [],
+    }
+    if not units:
+        assert shard is not None
+        log(f"shard {shard[0]}/{shard[1]}: no trainings (the experiment has {total}), nothing to do")
+        return result
+    out.mkdir(parents=True, exist_ok=True)
     extra = {**exp.overrides, **(overrides or {})}
     if iterations is not None:
         extra["iterations"] = iterations
     for algo in exp.algos:
+        algo_seeds = [s for a, s in units if a == algo]
+        if not algo_seeds:
+            continue
         config = resolve_config(exp.env, algo, overrides=extra)
         target = out / algo
-        state = _state_of(target, seeds, config.iterations)
-        if state == "done":
-            log(f"{algo}: done ({len(seeds)} seeds), skipped")
+        done, groups = _seed_plan(target, algo_seeds, config.iterations)
+        if not groups:
+            log(f"{algo}: done ({len(done)} seeds), skipped")
             continue
+        if done:
+            log(f"{algo}: seed(s) {_names(done)} done, skipped")
+        for reached, group in groups:
+            what = "training" if reached is None else f"resuming from iteration {reached}"
+            log(f"{algo}: {what} {len(group)} seed(s) ({_names(group)}) x {config.iterations} iterations")
+            # seeds with no checkpoint yet begin anew (force); the others resume together
+            train_seeds(config, group, target, force=reached is None, resume=reached is not None)
+            result["trained"].extend((algo, s) for s in group)
+    if shard is not None:
         log(
-            f"{algo}: {'resuming' if state == 'resume' else 'training'} "
-            f"{len(seeds)} seed(s) x {config.iterations} iterations"
+            f"shard {shard[0]}/{shard[1]}: {len(units)} of {total} trainings in {out}; "
+            "no figures (a pass without --shard draws them)"
         )
-        # an interrupted start with no checkpoint yet is begun anew (force)
-        train_seeds(config, list(seeds), target, force=state == "restart", resume=state == "resume")
-    figures = make_figures([out], out / "figures", log=log)
-    return {"experiment": name, "out": str(out), "figures": figures}
+        return result
+    result["figures"] = make_figures([out], out / "figures", log=log)
+    return result

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from norml.cli.common import parse_seeds, require_positive
+import re
+
+from norml.cli.common import CliError, parse_seeds, require_positive
 
 
 def add_parsers(sub) -> None:
@@ -19,7 +21,25 @@ def add_parsers(sub) -> None:
     exp.add_argument(
         "--seeds", metavar="LIST", help="train these seeds instead of the experiment's (e.g. 0-9 or 0,3,7)"
     )
+    exp.add_argument(
+        "--shard",
+        metavar="I/N",
+        help="train only the I-th of N disjoint parts of the (algorithm, seed) trainings, I 0-based "
+        "(0..N-1, as $SLURM_ARRAY_TASK_ID with --array=0-(N-1)), and draw no figures; a later run "
+        "without --shard on the same --out trains what is left and draws them",
+    )
     exp.set_defaults(func=run)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'2/4' -> (2, 4): shard I of N, 0 <= I < N; CliError otherwise."""
+    match = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not match:
+        raise CliError(f"--shard must look like I/N (e.g. 0/4), got {text!r}")
+    index, count = int(match[1]), int(match[2])
+    if count < 1 or index >= count:
+        raise CliError(f"--shard I/N needs N >= 1 and 0 <= I < N (I is 0-based), got {text!r}")
+    return index, count
 
 
 def run(args) -> int:
@@ -28,6 +48,16 @@ def run(args) -> int:
     if args.iterations is not None:
         require_positive("--iterations", args.iterations)
     seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
-    result = run_experiment(args.name, args.out, args.iterations, seeds=seeds)
-    print(f"experiment {result['experiment']}: runs and figures in {result['out']} (figures/report.md)")
+    shard = parse_shard(args.shard) if args.shard is not None else None
+    result = run_experiment(args.name, args.out, args.iterations, seeds=seeds, shard=shard)
+    if shard is None:
+        print(f"experiment {result['experiment']}: runs and figures in {result['out']} (figures/report.md)")
+        return 0
+    which = f"experiment {result['experiment']} shard {shard[0]}/{shard[1]}"
+    if not result["units"]:
+        print(f"{which}: no trainings in this shard, nothing to do")
+    else:
+        print(
+            f"{which}: {len(result['units'])} training(s) in {result['out']}; run without --shard to draw the figures"
+        )
     return 0
