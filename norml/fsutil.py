@@ -27,12 +27,17 @@ def fsync_dir(path: Path) -> None:
 
 def write_bytes_atomic(path: Path, data: bytes, sync_dir: bool = False) -> None:
     """Write `data` to a temporary file beside `path`, fsync it, then rename it over `path`:
-    a reader sees the old file or the new one, never a part. `sync_dir` also fsyncs the
+    a reader sees the old file or the new one, never a part (a failed write removes its
+    temporary file and leaves `path` as it was). `sync_dir` also fsyncs the
     directory, so that the rename itself is durable."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    write_bytes_synced(tmp, data)
-    os.replace(tmp, path)
+    try:
+        write_bytes_synced(tmp, data)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, say: no part of a file left behind, `path` untouched
+        tmp.unlink(missing_ok=True)
+        raise
     if sync_dir:
         fsync_dir(path.parent)
 

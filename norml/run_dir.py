@@ -5,6 +5,7 @@
     DIR/checkpoints/step_<i>/     one checkpoint (its bytes: norml.training.checkpoint)
     DIR/checkpoints/latest        the name of the newest complete checkpoint
     DIR/seed_<s>/                 a multi-seed run: each seed is a run directory of its own
+    DIR/.lock                     flock()ed while a training writes DIR (the kernel drops it if that dies)
 
 Crash rules of metrics.jsonl, the same for every reader: rows are appended whole, so a crash
 can only cut the last line; a last line that is not valid JSON ends the rows, the rows before
@@ -18,10 +19,13 @@ through this module; checkpoint.py owns the bytes of a checkpoint (save/load of 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import importlib.metadata
 import json
+import os
 import platform
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +40,7 @@ CHECKPOINTS = "checkpoints"
 LATEST = "latest"
 STEP_PREFIX = "step_"
 SEED_PREFIX = "seed_"
+LOCK = ".lock"
 CHECKPOINT_FILES = ("meta.json", "arrays.npz")
 # the installed versions recorded in config.json: what a run's numbers depend on
 RECORDED_PACKAGES = ("jax", "jaxlib", "optax", "numpy", "mujoco", "gymnasium")
@@ -125,6 +130,49 @@ def read_config(path: str | Path) -> TrainConfig:
         raise RunDirError(f"{_where(Path(path))}: {CONFIG} holds an invalid config ({exc})") from None
 
 
+# ---------------------------------------------------------------------------------- lock
+@contextlib.contextmanager
+def locked(path: str | Path, create: bool = True) -> Iterator[Path]:
+    """Hold the run directory's lock (an exclusive `flock` of DIR/.lock) for the `with` block.
+
+    RunDirError, naming the directory, if another training holds it. The lock is the kernel's:
+    it goes with the process that holds it, so a run killed by any means leaves nothing that
+    blocks a resume (the .lock file stays; only a held lock counts). `create` makes DIR first;
+    without it a missing DIR is not locked (there is nothing to protect, and the caller's read
+    of it fails with its own message).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        if not create:
+            yield path
+            return
+        problem = writable_dir_problem(path, "run directory")
+        if problem:
+            raise RunDirError(problem)
+    try:
+        fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise RunDirError(f"cannot create the lock file of run directory {str(path)!r}: {exc.strerror}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
+            by = f" (process {holder})" if holder.isdigit() else ""
+            raise RunDirError(
+                f"run directory {str(path)!r} is in use by another training{by}; wait for it to end, "
+                "or stop it (it checkpoints and exits on SIGTERM) and resume"
+            ) from None
+        except OSError as exc:  # a filesystem without locks
+            raise RunDirError(f"cannot lock run directory {str(path)!r}: {os_reason(exc)}") from None
+        with contextlib.suppress(OSError):  # who holds it, for the message above: informative only
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the lock
+
+
 # ---------------------------------------------------------------------------------- metrics.jsonl
 def read_metrics(path: str | Path, upto: int | None = None) -> list[dict[str, Any]]:
     """The rows of DIR/metrics.jsonl under the crash rules above; with `upto`, those up to that iteration.
@@ -166,9 +214,21 @@ def start_metrics(out: str | Path) -> None:
 
 
 def append_metrics(out: str | Path, rows: list[dict[str, Any]]) -> None:
-    """Append `rows`, in one write that is closed (so flushed) before returning."""
-    with open(Path(out) / METRICS, "a") as file:
-        file.write(_lines(rows))
+    """Append `rows`, in one write that is closed (so flushed) before returning.
+
+    RunDirError naming the file and the reason (a full disk, say) if it cannot be written: a
+    partly written last line is cut, which the crash rules above read as the end of the rows.
+    """
+    try:
+        with open(Path(out) / METRICS, "a") as file:
+            file.write(_lines(rows))
+    except OSError as exc:
+        raise RunDirError(f"cannot append to {str(Path(out) / METRICS)!r}: {os_reason(exc)}") from None
+
+
+def os_reason(exc: OSError) -> str:
+    """An OSError's reason in a message: 'no space left on device', 'permission denied', ..."""
+    return (exc.strerror or str(exc)).lower()
 
 
 def metrics_for_resume(out: str | Path, iteration: int) -> list[dict[str, Any]]:

@@ -5,7 +5,9 @@ experiment, figures, claims, sweep), whose `add_parsers(sub)` adds its subparser
 `set_defaults(func=...)`; `main` parses, then calls `args.func(args)`. Errors are handled once,
 here: any `NormlError` (bad input: a config value, a run directory, a checkpoint, a CLI flag)
 prints `norml: error: MESSAGE` and exits 2, a diverged training (`NonFiniteError`) exits 3, and
-Ctrl-C exits 130. Nothing below this layer imports norml.cli.
+Ctrl-C exits 130. A training stopped by SIGTERM or SIGINT with a checkpoint of the iteration it
+reached (`Preempted`, resumable) exits 128 + the signal's number: 143 for SIGTERM, 130 for
+SIGINT, as a shell reports a process that signal ended. Nothing below this layer imports norml.cli.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import sys
 from norml.cli import claims, deploy, experiment, figures, presets, sweep, train
 from norml.cli import eval as evaluate
 from norml.cli.common import EXIT_INTERRUPTED, EXIT_NONFINITE, EXIT_USAGE, Parser, overview
-from norml.errors import NonFiniteError, NormlError
+from norml.errors import NonFiniteError, NormlError, Preempted
 
 __all__ = ["build_parser", "main"]
 
@@ -53,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     except NonFiniteError as exc:  # nothing of the diverged iteration was saved; resume with other settings
         print(f"norml: error: {exc}", file=sys.stderr)
         return EXIT_NONFINITE
+    except Preempted as exc:  # checkpointed at the iteration reached: `--resume` continues exactly
+        print(f"norml: {exc}", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
         print("norml: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -15,7 +15,12 @@ def add_parsers(sub) -> None:
     train = sub.add_parser(
         "train",
         help="meta-train a policy",
-        description="Meta-train ALGO on ENV from its preset; any config field can be overridden.",
+        description="Meta-train ALGO on ENV from its preset; any config field can be overridden.\n\n"
+        "SIGTERM or SIGINT (Ctrl-C) stops training once the running chunk ends, with a checkpoint of the\n"
+        "iteration it reached, and exits 143 (SIGTERM) or 130 (SIGINT); --resume DIR then goes on exactly\n"
+        "as an uninterrupted run would. A second signal stops at once. A run directory in use by another\n"
+        "training (its .lock held) is refused, as is a checkpoint that cannot be written (a full disk):\n"
+        "exit 2, the previous checkpoint current.",
         epilog=overview()
         + "\n\nconfig fields (on the command line as --field-name VALUE, or field_name in a --config file):\n"
         + field_help(),

@@ -6,7 +6,8 @@ Layout of a run directory's `checkpoints/` (owned by norml.run_dir, whose names 
     latest                   the name of the newest complete checkpoint (replaced atomically)
 
 A checkpoint directory is written under a temporary name, flushed, then renamed, and only then
-does `latest` move: a crash at any moment leaves the previous checkpoint intact and current.
+does `latest` move: a crash at any moment leaves the previous checkpoint intact and current, and
+so does a failed write (a full disk), which `save` reports as a RunDirError.
 Reading never unpickles (`allow_pickle=False`) and checks the hash, the version, the env, the
 algorithm and every leaf's path, shape and dtype against the state the config builds.
 """
@@ -32,9 +33,12 @@ from norml.run_dir import (
     LATEST,
     STEP_PREFIX,
     CheckpointError,
+    RunDirError,
     available,
     checkpoints_dir,
+    has_checkpoint,
     latest_dir,
+    os_reason,
     set_latest,
     step_dir,
     step_name,
@@ -116,7 +120,11 @@ write_file = write_bytes_synced
 
 
 def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int = 3) -> Path:
-    """Write the checkpoint of `state` atomically and point `latest` at it; keep the newest `keep`."""
+    """Write the checkpoint of `state` atomically and point `latest` at it; keep the newest `keep`.
+
+    RunDirError, naming the directory and the reason ("no space left on device"), if it cannot
+    be written; `latest` and the checkpoints there were before are then as they were.
+    """
     root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     iteration = int(state.iteration)
@@ -129,9 +137,21 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
         **record,
     }
     final = step_dir(run_dir, iteration)
-    # a re-run of the same step (after a resume) replaces it whole
-    write_dir_atomic(final, {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}, write_file)
-    set_latest(run_dir, final.name)
+    before = (root / LATEST).read_text().strip() if has_checkpoint(run_dir) else None
+    try:
+        # a re-run of the same step (after a resume) replaces it whole
+        write_dir_atomic(final, {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}, write_file)
+        try:
+            set_latest(run_dir, final.name)
+        except OSError:
+            if before != final.name:  # published nowhere: not left to be counted as a checkpoint
+                shutil.rmtree(final, ignore_errors=True)
+            raise
+    except OSError as exc:  # a full disk, say: what was current stays current
+        kept = f"the previous checkpoint ({before}) stays current" if before else "there is no checkpoint yet"
+        raise RunDirError(
+            f"cannot write the checkpoint of iteration {iteration} in {str(root)!r}: {os_reason(exc)}; {kept}"
+        ) from None
     for old in sorted(p for p in root.glob(STEP_PREFIX + "*") if p.is_dir())[:-keep] if keep > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
     return final

@@ -3,11 +3,18 @@
 Iterations run inside one jitted `fori_loop` per chunk (`iterations_per_call`), so the host
 only wakes up to write metrics; the chunk length is a traced value, so a last, shorter chunk
 reuses the same compiled program.
+
+While `train`/`train_seeds` write a run directory they hold its lock (`norml.run_dir.locked`)
+and handle SIGTERM and SIGINT: the running chunk finishes, the iteration it reached is
+checkpointed and `Preempted` is raised (see `_StopRequest`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -19,7 +26,7 @@ import numpy as np
 
 from norml import run_dir
 from norml.config import TrainConfig
-from norml.errors import NonFiniteError
+from norml.errors import NonFiniteError, Preempted
 from norml.learner import MetaLearner, TrainState
 
 # the run directory's names, importable from here as before
@@ -263,12 +270,15 @@ class _RunLog:
         if self.out is not None:
             run_dir.append_metrics(self.out, written)  # appended and closed (so flushed) once per chunk
 
-    def checkpoint(self, state: TrainState) -> None:
+    saved: int | None = None  # the iteration of the last checkpoint this run wrote
+
+    def checkpoint(self, state: TrainState, now: bool = False) -> None:
+        """Checkpoint at checkpoint_every boundaries and the end, or `now` (once per iteration)."""
         done, c = int(state.iteration), self.config
-        if self.out is not None and (
-            (c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations
-        ):
+        due = (c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations
+        if self.out is not None and (due or now) and self.saved != done:
             checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)
+            self.saved = done
 
     def close(self) -> None:
         for logger in self.loggers:
@@ -301,10 +311,73 @@ def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, see
     )
 
 
-def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list[_RunLog], several: bool, on_chunk):
+class _StopRequest:
+    """SIGTERM and SIGINT handlers for the `with` block (installed from the main thread only).
+
+    The first signal only records itself (`signum`), for the loop to stop after its chunk; it
+    also puts back the handlers there were before, so that a second one aborts at once as it
+    would have without norml: SIGTERM's default ends the process, Ctrl-C raises KeyboardInterrupt
+    (the last checkpoint written stays current). A signal ignored before (SIG_IGN) stays ignored.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self, active: bool = True):
+        self.signum: int | None = None
+        self._active = active and threading.current_thread() is threading.main_thread()
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _StopRequest:
+        if self._active:
+            for signum in self.SIGNALS:
+                previous = signal.getsignal(signum)
+                if previous is not signal.SIG_IGN:
+                    self._previous[signum] = previous
+                    signal.signal(signum, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame) -> None:
+        self.signum = signum
+        self._restore()
+
+    def _restore(self) -> None:
+        previous, self._previous = self._previous, {}
+        for signum, handler in previous.items():  # None: a handler not set from Python, so the default
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)  # type: ignore[arg-type]
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+
+
+@contextlib.contextmanager
+def _session(outs: list[Path | None], force: bool, resume: bool) -> Iterator[_StopRequest]:
+    """The run directories' locks and the stop request, held for a training's duration.
+
+    A new run's directory is checked (`run_dir.prepare`) before it is locked.
+    """
+    with contextlib.ExitStack() as stack:
+        for out in outs:
+            if out is not None:
+                if not resume:
+                    prepare_run_dir(out, force)
+                stack.enter_context(run_dir.locked(out, create=not resume))
+        yield stack.enter_context(_StopRequest(active=any(o is not None for o in outs)))
+
+
+def _run(
+    configs: list[TrainConfig],
+    outs: list[Path | None],
+    states,
+    logs: list[_RunLog],
+    several: bool,
+    on_chunk,
+    stop: _StopRequest | None = None,
+):
     """The loop over compiled chunks; returns (final state, compile seconds, wall seconds).
 
     `several`: a `train_seeds` run (errors name the seed; `on_chunk` gets every seed's rows).
+    Once `stop` has a signal, the loop ends after the chunk: every run checkpoints the iteration
+    reached and `Preempted` is raised (unless that was the last iteration).
     """
     start = time.perf_counter()
     compile_seconds = 0.0
@@ -325,6 +398,12 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
                 log.checkpoint(_seed_state(state, i))
             if on_chunk is not None:
                 on_chunk(runs if several else runs[0])
+            done = int(state.iteration[0])
+            if stop is not None and stop.signum is not None and done < configs[0].iterations:
+                for i, log in enumerate(logs):
+                    log.checkpoint(_seed_state(state, i), now=True)
+                resume_dir = outs[0].parent if several and outs[0] is not None else outs[0]  # seeds resume together
+                raise Preempted(stop.signum, done, resume_dir)
     finally:
         for log in logs:
             log.close()
@@ -332,7 +411,13 @@ def _run(configs: list[TrainConfig], outs: list[Path | None], states, logs: list
 
 
 def _train(
-    configs: list[TrainConfig], outs: list[Path | None], force: bool, resume: bool, on_chunk, several: bool
+    configs: list[TrainConfig],
+    outs: list[Path | None],
+    force: bool,
+    resume: bool,
+    on_chunk,
+    several: bool,
+    stop: _StopRequest | None = None,
 ) -> list[TrainResult]:
     """Train the runs `configs` (which differ in their seed only) in one vmapped program."""
     opened = [_open_run(o, c, force, resume) for o, c in zip(outs, configs, strict=True)]
@@ -341,7 +426,7 @@ def _train(
     else:
         states = init_states(MetaLearner.from_config(configs[0]), [c.seed for c in configs])
     logs = [_RunLog(o, c, kept, append=resume) for o, c, (_, kept) in zip(outs, configs, opened, strict=True)]
-    state, compile_seconds, wall = _run(configs, outs, states, logs, several, on_chunk)
+    state, compile_seconds, wall = _run(configs, outs, states, logs, several, on_chunk, stop)
     return [
         TrainResult(o, _seed_state(state, i), log.metrics, compile_seconds, wall)
         for i, (o, log) in enumerate(zip(outs, logs, strict=True))
@@ -360,9 +445,14 @@ def train(
     With `resume`, continue the run in `out_dir` from its latest checkpoint: metrics rows after
     the checkpoint are dropped and redone, so the result equals an uninterrupted run's. The
     one-seed case of `train_seeds`, with the run directory `out_dir` itself.
+
+    With `out_dir`, the directory is locked for the training (RunDirError if another training
+    holds it), and SIGTERM or SIGINT stop it after the running chunk with a checkpoint of the
+    iteration reached: `Preempted` (from norml.errors) is raised, and a resume goes on exactly.
     """
     out = Path(out_dir) if out_dir is not None else None
-    return _train([config], [out], force, resume, on_chunk, several=False)[0]
+    with _session([out], force, resume) as stop:
+        return _train([config], [out], force, resume, on_chunk, several=False, stop=stop)[0]
 
 
 def train_seeds(
@@ -377,17 +467,19 @@ def train_seeds(
 
     Each seed is an ordinary run directory `out_dir/seed_<s>/` (config.json with that seed,
     metrics.jsonl, checkpoints), so every other command reads it as a single run. Seeds resume
-    together, from their latest common checkpoint iteration.
+    together, from their latest common checkpoint iteration. Locks and signals as in `train`
+    (every seed directory locked; on SIGTERM or SIGINT every seed checkpoints the same iteration).
     """
     if len(set(seeds)) != len(seeds) or not seeds:
         raise RunDirError(f"seeds must be distinct and at least one, got {seeds}")
     configs = [config.replace(seed=s) for s in seeds]
     outs = [seed_dir(out_dir, s) if out_dir is not None else None for s in seeds]
-    if resume:  # every seed points at their common step, so each resumes from the same iteration
-        if out_dir is None:
-            raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
-        run_dir.align_seeds(out_dir, seeds)
-    return _train(configs, outs, force, resume, on_chunk, several=True)
+    if resume and out_dir is None:
+        raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
+    with _session(outs, force, resume) as stop:
+        if resume:  # every seed points at their common step, so each resumes from the same iteration
+            run_dir.align_seeds(out_dir, seeds)  # type: ignore[arg-type]
+        return _train(configs, outs, force, resume, on_chunk, several=True, stop=stop)
 
 
 def train_runs(
