@@ -7,7 +7,7 @@ nor is `Preempted`, a training stopped by SIGTERM or SIGINT with a checkpoint to
 (exit code 128 + the signal's number: 143 or 130).
 
 The other subclasses live beside the code that raises them, each also a `ValueError`:
-`CheckpointError` (norml.training.checkpoint), `RunDirError` (norml.training.train),
+`CheckpointError` and `RunDirError` (norml.run_dir, re-exported by norml.training),
 `DeployError` (norml.deploy), `FiguresError` (norml.figures), `ExperimentError`
 (norml.experiments), `SweepError` (norml.sweep) and `CliError` (norml.cli.common).
 """
