@@ -25,6 +25,7 @@ import json
 import os
 import platform
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -154,6 +155,7 @@ def locked(path: str | Path, create: bool = True) -> Iterator[Path]:
     except OSError as exc:
         raise RunDirError(f"cannot create the lock file of run directory {str(path)!r}: {exc.strerror}") from None
     try:
+        lock_problem = None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -163,11 +165,19 @@ def locked(path: str | Path, create: bool = True) -> Iterator[Path]:
                 f"run directory {str(path)!r} is in use by another training{by}; wait for it to end, "
                 "or stop it (it checkpoints and exits on SIGTERM) and resume"
             ) from None
-        except OSError as exc:  # a filesystem without locks
-            raise RunDirError(f"cannot lock run directory {str(path)!r}: {os_reason(exc)}") from None
-        with contextlib.suppress(OSError):  # who holds it, for the message above: informative only
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:  # a filesystem without flock (some NFS mounts): train unlocked, and say so
+            lock_problem = os_reason(exc)
+        if lock_problem is not None:
+            warnings.warn(
+                f"cannot lock run directory {str(path)!r} ({lock_problem}): nothing stops a second "
+                "training from using it at the same time",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        else:
+            with contextlib.suppress(OSError):  # who holds it, for the message above: informative only
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield path
     finally:
         os.close(fd)  # releases the lock

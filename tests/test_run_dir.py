@@ -182,3 +182,16 @@ def test_align_seeds_points_every_seed_at_the_newest_common_checkpoint(tmp_path)
     _fake_checkpoint(run_dir.seed_dir(tmp_path, 2), 15)
     with pytest.raises(RunDirError, match="no checkpoint iteration common to all seeds"):
         run_dir.align_seeds(tmp_path, [0, 1, 2])
+
+
+def test_a_filesystem_without_flock_trains_unlocked_with_a_warning(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def no_locks(fd, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    warning = pytest.warns(RuntimeWarning, match="cannot lock run directory .*no locks available")
+    with warning, run_dir.locked(tmp_path / "run") as path:
+        assert path.is_dir()
