@@ -15,9 +15,22 @@ if TYPE_CHECKING:  # what IDEs and type checkers see; at run time each loads on 
     from norml import envs
     from norml.api import train
     from norml.deploy import AdaptedPolicy, Agent, DeployError, load
+    from norml.errors import NonFiniteError, NormlError, Preempted
     from norml.training.train import TrainResult
 
-__all__ = ["AdaptedPolicy", "Agent", "DeployError", "TrainResult", "__version__", "envs", "load", "train"]
+__all__ = [
+    "AdaptedPolicy",
+    "Agent",
+    "DeployError",
+    "NonFiniteError",
+    "NormlError",
+    "Preempted",
+    "TrainResult",
+    "__version__",
+    "envs",
+    "load",
+    "train",
+]
 
 # public name -> the module that defines it; `import norml` itself stays light (no JAX)
 _LAZY = {
@@ -25,6 +38,9 @@ _LAZY = {
     "Agent": "norml.deploy",
     "AdaptedPolicy": "norml.deploy",
     "DeployError": "norml.deploy",
+    "NormlError": "norml.errors",
+    "NonFiniteError": "norml.errors",
+    "Preempted": "norml.errors",
     "train": "norml.api",
     "TrainResult": "norml.training.train",
 }
