@@ -128,3 +128,15 @@ def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkey
         assert truncated == (t == env.horizon - 1)
     with pytest.raises(ValueError, match="takes a task of 2 value"):
         gymnasium.make("toytest/ToyGym-v0", task=[1.0])
+
+
+def test_the_light_gymnasium_table_agrees_with_the_registrations():
+    """`import norml` registers the built-in Gymnasium ids from a table without importing JAX."""
+    from norml.gymnasium_registry import GYMNASIUM_ENVS
+
+    built_in = {}
+    for name in ("point-shaped", "point-sparse", "cartpole-sensor", "halfcheetah-motor"):
+        gym = envs.spec(name).gymnasium
+        assert gym is not None and gym.entry_point is not None
+        built_in[gym.id] = gym.entry_point
+    assert {k: v for k, v in GYMNASIUM_ENVS.items() if k in built_in} == built_in
