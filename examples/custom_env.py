@@ -33,7 +33,7 @@ class GliderState(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Glider(envs.Env):
+class Glider(envs.Robot):
     """Moves by 0.2 x its (clipped) motor command per step; reward -||p - goal||; 20 steps."""
 
     speed: float = 0.2
@@ -42,12 +42,6 @@ class Glider(envs.Env):
     action_size = 2
     horizon = 20
     discount = 0.95
-
-    def sample_tasks(self, key, num_tasks):
-        return jnp.zeros((num_tasks, 0))  # the robot alone has one task; perturbations add them
-
-    def heldout_tasks(self, num_tasks):
-        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         return GliderState(jnp.zeros(2)), jnp.zeros(2)

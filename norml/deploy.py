@@ -38,7 +38,7 @@ import norml
 from norml import run_dir
 from norml.config import TrainConfig
 from norml.errors import NormlError
-from norml.fsutil import write_dir_atomic
+from norml.fsutil import read_json, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.networks import GaussianPolicy
 from norml.rollouts import Batch, Transitions
@@ -164,12 +164,7 @@ class AdaptedPolicy:
         """Read a directory written by `save`, refusing a tampered or incompatible one."""
         directory = Path(directory)
         where = f"adapted policy {str(directory)!r}"
-        try:
-            meta = json.loads((directory / POLICY_META).read_text())
-        except OSError as exc:
-            raise DeployError(f"{where}: cannot read {POLICY_META} ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise DeployError(f"{where}: {POLICY_META} is not valid JSON ({exc})") from None
+        meta = read_json(directory / POLICY_META, where, DeployError)
         if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
             raise DeployError(f"{where}: {POLICY_META} is not an adapted-policy file")
         if meta.get("format_version") != POLICY_FORMAT_VERSION:

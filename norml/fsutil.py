@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 
 def write_bytes_synced(path: Path, data: bytes) -> None:
@@ -78,6 +80,16 @@ def write_dir_atomic(
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def read_json(path: Path, where: str, error: type[Exception]) -> Any:
+    """The JSON value in `path`; `error` naming `where` and the file if it cannot be read or parsed."""
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise error(f"{where}: cannot read {Path(path).name} ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{where}: {Path(path).name} is not valid JSON ({exc})") from None
 
 
 def writable_dir_problem(path: Path, label: str) -> str | None:

@@ -160,8 +160,3 @@ def resolve_config(
     for source in (defaults, preset, overlay, file_fields or {}, overrides or {}):
         config = apply_overrides(config, source)
     return validate(config)
-
-
-def env_batch_defaults(env: str) -> dict[str, Any]:
-    """The registered env's TrainConfig defaults (horizon, discount, batch sizes), for display."""
-    return envs.env_defaults(env)

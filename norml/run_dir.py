@@ -33,7 +33,7 @@ from typing import Any
 import norml
 from norml.config import TrainConfig
 from norml.errors import NormlError
-from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
+from norml.fsutil import read_json, writable_dir_problem, write_bytes_atomic, write_text_atomic
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -110,12 +110,7 @@ def write_config(out: str | Path, config: TrainConfig) -> None:
 def read_metadata(path: str | Path) -> dict[str, Any]:
     """config.json as stored (its "config" an object); RunDirError if it cannot be read."""
     path = Path(path)
-    try:
-        meta = json.loads((path / CONFIG).read_text())
-    except OSError as exc:
-        raise RunDirError(f"{_where(path)}: cannot read {CONFIG} ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise RunDirError(f"{_where(path)}: {CONFIG} is not valid JSON ({exc})") from None
+    meta = read_json(path / CONFIG, _where(path), RunDirError)
     if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
         raise RunDirError(f'{_where(path)}: {CONFIG} has no "config" object')
     return meta

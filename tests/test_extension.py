@@ -26,18 +26,12 @@ class CartState(NamedTuple):
 
 
 @dataclass(frozen=True)
-class Cart(envs.Env):
+class Cart(envs.Robot):
     name = "cart"
     observation_size = 1
     action_size = 1
     horizon = 8
     discount = 0.9
-
-    def sample_tasks(self, key, num_tasks):
-        return jnp.zeros((num_tasks, 0))
-
-    def heldout_tasks(self, num_tasks):
-        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         return CartState(jnp.zeros(1)), jnp.zeros(1)
@@ -60,6 +54,9 @@ envs.register("toy-cart", make, defaults={"num_tasks": 2, "rollouts_per_task": 3
 
 @pytest.fixture
 def toy_module(tmp_path, monkeypatch):
+    from norml.envs import registry
+
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))  # the toy env stays in this test
     (tmp_path / "toy_ext_envs.py").write_text(textwrap.dedent(TOY))
     monkeypatch.syspath_prepend(str(tmp_path))
     return "toy_ext_envs:toy-cart"

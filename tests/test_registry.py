@@ -31,6 +31,12 @@ envs.register("{name}", make, defaults={{"num_tasks": 3}}, gymnasium="toytest/{g
 """
 
 
+@pytest.fixture(autouse=True)
+def private_registry(monkeypatch):
+    """Registrations made by a test stay in it: other tests see the built-in envs only."""
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+
+
 def write_module(tmp_path, monkeypatch, module: str, name: str, gym: str) -> None:
     (tmp_path / f"{module}.py").write_text(textwrap.dedent(TOY_MODULE.format(name=name, gym=gym)))
     monkeypatch.syspath_prepend(str(tmp_path))

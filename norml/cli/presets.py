@@ -8,9 +8,10 @@ def add_parsers(sub) -> None:
 
 
 def run(args) -> int:
-    from norml.presets import PRESETS, env_batch_defaults
+    from norml.envs import env_defaults
+    from norml.presets import PRESETS
 
     for (env, algo), values in PRESETS.items():
-        shown = ", ".join(f"{k}={v}" for k, v in {**env_batch_defaults(env), **values}.items())
+        shown = ", ".join(f"{k}={v}" for k, v in {**env_defaults(env), **values}.items())
         print(f"{env}/{algo}: {shown}")
     return 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 
-from norml.envs.base import Env, EnvState, StepResult, Task
+from norml.envs.base import Env, EnvState, Robot, StepResult, Task
 from norml.envs.cartpole import CartpoleEnv, CartpoleTask, cartpole_sensor_env
 from norml.envs.perturbations import (
     ActionLinearMap,
@@ -139,6 +139,7 @@ __all__ = [
     "PerturbedEnv",
     "PointMassEnv",
     "PointTask",
+    "Robot",
     "StepResult",
     "Task",
     "UnknownEnvError",

@@ -58,6 +58,20 @@ class Env(abc.ABC):
         return f"{type(self).__name__}({self.name!r})"
 
 
+class Robot(Env):
+    """An Env with one task, its own dynamics: a perturbation (norml.envs.perturbations) adds tasks.
+
+    Its `task` argument is unused (a PerturbedEnv passes None); the task arrays are empty.
+    """
+
+    def sample_tasks(self, key: Array, num_tasks: int) -> Task:
+        del key
+        return jnp.zeros((num_tasks, 0))
+
+    def heldout_tasks(self, num_tasks: int) -> Task:
+        return jnp.zeros((num_tasks, 0))
+
+
 def clip_action(action: Array) -> Array:
     """The policy's action space is [-1, 1]^d; the stored action stays unclipped."""
     return jnp.clip(action, -1.0, 1.0)

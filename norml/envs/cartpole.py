@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from norml.envs.base import Env, StepResult, clip_action
+from norml.envs.base import Robot, StepResult, clip_action
 from norml.envs.perturbations import BiasParams, ObservationBias, PerturbedEnv, perturb
 
 GRAVITY = 9.8
@@ -65,7 +65,7 @@ def failed(physics: jax.Array) -> jax.Array:
 
 
 @dataclass(frozen=True)
-class CartpoleEnv(Env):
+class CartpoleEnv(Robot):
     """gym's CartPole with a continuous force; observes its true state. Task-free (`task` is ignored).
 
     `reference_observation` reproduces the reference's network input (velocities read as -1).
@@ -77,13 +77,6 @@ class CartpoleEnv(Env):
     action_size = 1
     horizon = 500
     discount = 0.97
-
-    def sample_tasks(self, key, num_tasks):
-        del key
-        return jnp.zeros((num_tasks, 0))
-
-    def heldout_tasks(self, num_tasks):
-        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         del task

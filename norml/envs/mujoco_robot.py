@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from norml.envs.base import Env, StepResult, clip_action
+from norml.envs.base import Robot, StepResult, clip_action
 from norml.envs.mujoco_backends import load_mjcf, make_backend, resolve_backend
 
 Array = jax.Array
@@ -148,7 +148,7 @@ class RobotState(NamedTuple):
 
 
 @dataclass(frozen=True, init=False, repr=False)
-class MujocoRobot(Env):
+class MujocoRobot(Robot):
     """The robot of `spec` on `backend` ("auto", "mujoco-batch" or "mjx"); task-free (`task` is ignored).
 
     Cheap, hashable and comparable: the backend loads MuJoCo only when a step is traced. Equal
@@ -185,13 +185,6 @@ class MujocoRobot(Env):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r}, backend={self.backend_name!r}, threads={self.threads})"
-
-    def sample_tasks(self, key, num_tasks):
-        del key
-        return jnp.zeros((num_tasks, 0))
-
-    def heldout_tasks(self, num_tasks):
-        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         """A new episode from `key`: (RobotState, observation (observation_size,))."""

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from norml.envs.base import Env, StepResult
+from norml.envs.base import Robot, StepResult
 from norml.envs.perturbations import ActionRotation, PerturbedEnv, RotationParams, perturb
 
 GOAL = (1.0, 0.0)
@@ -38,7 +38,7 @@ def rotate(vector: jax.Array, angle: jax.Array) -> jax.Array:
 
 
 @dataclass(frozen=True)
-class PointMassEnv(Env):
+class PointMassEnv(Robot):
     """A point mass moved by its action, a displacement clipped to [-action_bound, action_bound]^2.
 
     `action_bound=None` takes the displacement as given (under a perturbation that already
@@ -58,13 +58,6 @@ class PointMassEnv(Env):
     @property
     def horizon(self) -> int:  # type: ignore[override]
         return 100 if self.sparse else 10
-
-    def sample_tasks(self, key, num_tasks):
-        del key
-        return jnp.zeros((num_tasks, 0))
-
-    def heldout_tasks(self, num_tasks):
-        return jnp.zeros((num_tasks, 0))
 
     def reset(self, key, task):
         del key, task  # the start is deterministic
