@@ -3,7 +3,8 @@
 Every error a user can cause (a bad config value, an unknown env, a missing or corrupt run
 directory, a checkpoint that does not fit) is a `NormlError`; its message names the problem.
 `NonFiniteError` is not one: it reports a training that diverged (exit code 3), not bad input;
-nor is `Preempted`, a training stopped by SIGTERM or SIGINT with a checkpoint to resume from
+nor is `ProcessLost` (exit code 4), a multi-process training that lost a process; nor is
+`Preempted`, a training stopped by SIGTERM or SIGINT with a checkpoint to resume from
 (exit code 128 + the signal's number: 143 or 130).
 
 The other subclasses live beside the code that raises them, each also a `ValueError`:
@@ -30,8 +31,20 @@ class UnknownEnvError(NormlError, ValueError):
     """An env name that no registration (built in, `MODULE:NAME` or entry point) provides."""
 
 
+class ShardingError(NormlError, ValueError):
+    """A device or process layout that cannot run the training (norml.parallel)."""
+
+
 class NonFiniteError(RuntimeError):
     """Training produced a NaN or Inf; nothing of that iteration was saved."""
+
+
+class ProcessLost(RuntimeError):
+    """Another process of a multi-process training died (or its host went away) mid-run.
+
+    The run stays as its last checkpoint left it; resuming every process continues from there.
+    `norml train` exits 4 on it.
+    """
 
 
 class Preempted(BaseException):

@@ -141,17 +141,24 @@ def run_experiment(
     overrides: dict[str, Any] | None = None,
     seeds: tuple[int, ...] | None = None,
     shard: tuple[int, int] | None = None,
+    devices: int | None = None,
 ) -> dict:
     """Train what experiment `name` needs (resuming what exists) and draw its figures.
 
     `seeds` replaces the experiment's seeds (each algorithm trains them in one vmapped program).
     `shard=(I, N)` trains only `shard_units(units, I, N)` and draws nothing; every shard and the
-    final pass must be given the same `seeds`, `iterations` and `overrides`.
+    final pass must be given the same `seeds`, `iterations` and `overrides`. Each training runs
+    over `devices` (see norml.parallel; None: all); in a multi-process run every process calls
+    this, process 0 alone logs, writes and draws.
     Returns {"experiment", "out", "figures", "shard", "units" (this pass's), "trained"}.
     """
+    from norml import parallel
     from norml.figures import make_figures
     from norml.presets import resolve_config
     from norml.training.train import train_seeds
+
+    writer = parallel.is_writer()
+    log = log if writer else _quiet
 
     if name not in EXPERIMENTS:
         raise ExperimentError(f"unknown experiment {name!r}; choose one of: {', '.join(EXPERIMENTS)}")
@@ -185,6 +192,7 @@ def run_experiment(
         config = resolve_config(exp.env, algo, overrides=extra)
         target = out / algo
         done, groups = _seed_plan(target, algo_seeds, config.iterations)
+        parallel.barrier(f"norml-experiment-{algo}-planned")  # every process planned from the same files
         if not groups:
             log(f"{algo}: done ({len(done)} seeds), skipped")
             continue
@@ -194,7 +202,7 @@ def run_experiment(
             what = "training" if reached is None else f"resuming from iteration {reached}"
             log(f"{algo}: {what} {len(group)} seed(s) ({_names(group)}) x {config.iterations} iterations")
             # seeds with no checkpoint yet begin anew (force); the others resume together
-            train_seeds(config, group, target, force=reached is None, resume=reached is not None)
+            train_seeds(config, group, target, force=reached is None, resume=reached is not None, devices=devices)
             result["trained"].extend((algo, s) for s in group)
     if shard is not None:
         log(
@@ -202,5 +210,10 @@ def run_experiment(
             "no figures (a pass without --shard draws them)"
         )
         return result
-    result["figures"] = make_figures([out], out / "figures", log=log)
+    if writer:
+        result["figures"] = make_figures([out], out / "figures", log=log)
     return result
+
+
+def _quiet(message: str) -> None:
+    """The log of processes other than process 0: nothing."""

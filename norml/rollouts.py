@@ -119,10 +119,10 @@ def rollout_tasks(
 
     `per_task_params=True`: the leaves of `params` carry a leading task axis and task i is
     explored by its own policy (the adapted theta_i); False: one policy (the meta-policy theta)
-    explores every task.
+    explores every task. `key`: one key, split over the tasks, or [M] keys, one per task.
     """
     num_tasks = jax.tree_util.tree_leaves(tasks)[0].shape[0]
-    keys = jax.random.split(key, num_tasks)
+    keys = key if key.ndim == 1 else jax.random.split(key, num_tasks)
 
     def fn(p, t, k):
         return rollout_task(env, make_policy(p), t, k, num_rollouts, horizon, deterministic=deterministic)

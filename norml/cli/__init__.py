@@ -4,21 +4,23 @@ Each command lives in its own module (train, presets, eval, deploy for adapt and
 experiment, figures, claims, sweep), whose `add_parsers(sub)` adds its subparser(s) with
 `set_defaults(func=...)`; `main` parses, then calls `args.func(args)`. Errors are handled once,
 here: any `NormlError` (bad input: a config value, a run directory, a checkpoint, a CLI flag)
-prints `norml: error: MESSAGE` and exits 2, a diverged training (`NonFiniteError`) exits 3, and
-Ctrl-C exits 130. A training stopped by SIGTERM or SIGINT with a checkpoint of the iteration it
-reached (`Preempted`, resumable) exits 128 + the signal's number: 143 for SIGTERM, 130 for
-SIGINT, as a shell reports a process that signal ended. Nothing below this layer imports norml.cli.
+prints `norml: error: MESSAGE` and exits 2, a diverged training (`NonFiniteError`) exits 3, a
+multi-process training that lost a process (`ProcessLost`) exits 4, and Ctrl-C exits 130. A
+training stopped by SIGTERM or SIGINT with a checkpoint of the iteration it reached
+(`Preempted`, resumable) exits 128 + the signal's number: 143 for SIGTERM, 130 for SIGINT, as
+a shell reports a process that signal ended. Nothing below this layer imports norml.cli.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from norml.cli import claims, deploy, experiment, figures, presets, sweep, train
 from norml.cli import eval as evaluate
-from norml.cli.common import EXIT_INTERRUPTED, EXIT_NONFINITE, EXIT_USAGE, Parser, overview
-from norml.errors import NonFiniteError, NormlError, Preempted
+from norml.cli.common import EXIT_INTERRUPTED, EXIT_NONFINITE, EXIT_PROCESS_LOST, EXIT_USAGE, Parser, overview
+from norml.errors import NonFiniteError, NormlError, Preempted, ProcessLost
 
 __all__ = ["build_parser", "main"]
 
@@ -55,6 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     except NonFiniteError as exc:  # nothing of the diverged iteration was saved; resume with other settings
         print(f"norml: error: {exc}", file=sys.stderr)
         return EXIT_NONFINITE
+    except ProcessLost as exc:  # a peer of a multi-process run died: resume every process
+        print(f"norml: error: {exc}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        # skip the interpreter's exit: jax.distributed's shutdown barrier would abort (SIGABRT) on the lost peer
+        os._exit(EXIT_PROCESS_LOST)
     except Preempted as exc:  # checkpointed at the iteration reached: `--resume` continues exactly
         print(f"norml: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -15,6 +15,7 @@ from norml.errors import NormlError
 
 EXIT_USAGE = 2  # bad input of any kind (a NormlError): one line on stderr, no traceback
 EXIT_NONFINITE = 3  # training diverged: not a usage error, but a clean stop
+EXIT_PROCESS_LOST = 4  # another process of a multi-process run died: resume every process
 EXIT_INTERRUPTED = 130  # Ctrl-C
 
 
@@ -100,3 +101,43 @@ def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
         for name, value in vars(args).items()
         if name.startswith("field_") and value is not None
     }
+
+
+def add_parallel_args(parser) -> None:
+    """--devices and the multi-process flags (see norml.parallel and `start_parallel`)."""
+    group = parser.add_argument_group("devices and processes")
+    group.add_argument(
+        "--devices", type=int, metavar="N", help="shard the tasks (and seeds) over the first N devices (default: all)"
+    )
+    group.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="join a multi-process run whose process 0 listens at HOST:PORT (with --num-processes, --process-id)",
+    )
+    group.add_argument("--num-processes", type=int, metavar="N", help="processes of the multi-process run")
+    group.add_argument("--process-id", type=int, metavar="I", help="this process's index, 0..N-1 (0 writes)")
+    group.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join a multi-process run that JAX detects from its launcher (SLURM's srun, Open MPI's mpirun)",
+    )
+    group.add_argument(
+        "--heartbeat-timeout",
+        type=int,
+        default=60,
+        metavar="S",
+        help="a process silent for S seconds stops the others with an error (default 60)",
+    )
+
+
+def start_parallel(args: argparse.Namespace) -> int | None:
+    """Join the multi-process run the flags ask for (before any JAX work); returns --devices."""
+    from norml import parallel
+
+    if args.devices is not None:
+        require_positive("--devices", args.devices)
+    explicit = (args.coordinator, args.num_processes, args.process_id)
+    if args.distributed or any(v is not None for v in explicit):
+        require_positive("--heartbeat-timeout", args.heartbeat_timeout)
+        parallel.initialize(*explicit, heartbeat_timeout=args.heartbeat_timeout)
+    return args.devices

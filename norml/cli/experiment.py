@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from norml.cli.common import CliError, parse_seeds, require_positive
+from norml.cli.common import CliError, add_parallel_args, parse_seeds, require_positive, start_parallel
 
 
 def add_parsers(sub) -> None:
@@ -28,6 +28,7 @@ def add_parsers(sub) -> None:
         "(0..N-1, as $SLURM_ARRAY_TASK_ID with --array=0-(N-1)), and draw no figures; a later run "
         "without --shard on the same --out trains what is left and draws them",
     )
+    add_parallel_args(exp)
     exp.set_defaults(func=run)
 
 
@@ -45,11 +46,12 @@ def parse_shard(text: str) -> tuple[int, int]:
 def run(args) -> int:
     from norml.experiments import run_experiment
 
+    devices = start_parallel(args)
     if args.iterations is not None:
         require_positive("--iterations", args.iterations)
     seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
     shard = parse_shard(args.shard) if args.shard is not None else None
-    result = run_experiment(args.name, args.out, args.iterations, seeds=seeds, shard=shard)
+    result = run_experiment(args.name, args.out, args.iterations, seeds=seeds, shard=shard, devices=devices)
     if shard is None:
         print(f"experiment {result['experiment']}: runs and figures in {result['out']} (figures/report.md)")
         return 0

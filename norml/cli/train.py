@@ -7,7 +7,16 @@ import datetime
 from pathlib import Path
 
 from norml.algorithms import ALGORITHMS
-from norml.cli.common import CliError, add_config_fields, config_overrides, env_names, overview, parse_seeds
+from norml.cli.common import (
+    CliError,
+    add_config_fields,
+    add_parallel_args,
+    config_overrides,
+    env_names,
+    overview,
+    parse_seeds,
+    start_parallel,
+)
 from norml.config import field_help, load_config_file
 
 
@@ -44,6 +53,7 @@ def add_parsers(sub) -> None:
     group = train.add_argument_group("config fields (override the preset)")
     # the common ones in usage; all are listed in the epilog
     add_config_fields(group, skip=("env", "algo"), shown={"iterations": "I", "seed": "S"})
+    add_parallel_args(train)
     train.set_defaults(func=run)
 
 
@@ -70,6 +80,9 @@ def _resolve_resume(args, file_fields, overrides):
 
 
 def run(args) -> int:
+    devices = start_parallel(args)  # first: a multi-process run is joined before any JAX work
+
+    from norml import parallel
     from norml.presets import resolve_config
     from norml.run_dir import prepare, seed_dir
     from norml.training.train import train, train_seeds
@@ -90,11 +103,11 @@ def run(args) -> int:
         out = args.out or str(
             Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
         )
-        # refuse a used or unwritable directory before any work
-        for path in [seed_dir(out, s) for s in seeds] if seeds else [out]:
+        # refuse a used or unwritable directory before any work (process 0 writes)
+        for path in ([seed_dir(out, s) for s in seeds] if seeds else [out]) if parallel.is_writer() else []:
             prepare(path, args.force)
     bar = None
-    if not args.quiet:
+    if not args.quiet and parallel.is_writer():
         from tqdm import tqdm
 
         bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
@@ -110,12 +123,16 @@ def run(args) -> int:
 
     try:  # a RunDirError, CheckpointError or NonFiniteError goes on to main, once the bar is closed
         if seeds:
-            results = train_seeds(config, seeds, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))
+            results = train_seeds(
+                config, seeds, out, force=True, on_chunk=on_chunk, resume=bool(args.resume), devices=devices
+            )
         else:
-            results = [train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume))]
+            results = [train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume), devices=devices)]
     finally:
         if bar is not None:
             bar.close()
+    if not parallel.is_writer():
+        return 0  # process 0 reports
     first = results[0]
     steps = sum(r.metrics[-1]["env_steps"] for r in results)
     print(

@@ -12,7 +12,9 @@ Outer step: PPO's clipped surrogate on D_test_i (sampled by theta_i) with reward
 differentiated through theta_i into theta, theta_offset, alpha and psi, then Adam.
 
 Every per-task function works on arrays with a leading task axis through `vmap`, so that axis
-is the one to shard across devices. Observations stay physical throughout: the networks
+is the one to shard across devices: inside a `shard_map` over the mesh axis `task_axis`, each
+device samples and adapts its slice of the tasks (with the keys the whole batch would give
+them) and the means over tasks become `pmean`s (norml.parallel). Observations stay physical throughout: the networks
 normalize them themselves (their `preprocess`), and only the reward baseline's features are
 normalized here.
 """
@@ -31,42 +33,14 @@ from norml import envs
 from norml.algorithms import Algorithm, get_algorithm
 from norml.config import TrainConfig
 from norml.envs.base import Env, Task
+from norml.learner import task_axis
 from norml.learner.advantages import normalize_advantages, reward_advantages
 from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
+from norml.learner.policy_gradient import policy_gradient
 from norml.networks import AdvantageNetwork, GaussianPolicy, Params
 from norml.rollouts import Batch, Policy, Transitions, episode_returns, rollout_tasks
 
 tree_map = jax.tree_util.tree_map
-
-
-@partial(jax.custom_vjp, nondiff_argnums=(0,))
-def policy_gradient(loss, theta: Params, advantage_params: Params, data) -> Params:
-    """grad_theta loss(theta, advantage_params, data): the inner step's policy gradient.
-
-    Its VJP (the second-order path of the meta-gradient) is one forward-over-reverse
-    Hessian-vector product of `loss` in (theta, advantage_params): for a cotangent v,
-    d/d(theta, psi) [v . grad_theta L] = H [v, 0] by the symmetry of second derivatives. XLA
-    runs this markedly faster than the default reverse-over-reverse VJP of the gradient.
-    """
-    return jax.grad(loss)(theta, advantage_params, data)
-
-
-def _policy_gradient_fwd(loss, theta, advantage_params, data):
-    return policy_gradient(loss, theta, advantage_params, data), (theta, advantage_params, data)
-
-
-def _policy_gradient_bwd(loss, residuals, v):
-    theta, advantage_params, data = residuals
-
-    # tangent in theta only: psi's block of the HVP comes out of the same pass
-    def full_gradient(t):
-        return jax.grad(loss, argnums=(0, 1))(t, advantage_params, data)
-
-    _, (h_theta, h_advantage) = jax.jvp(full_gradient, (theta,), (v,))
-    return h_theta, h_advantage, tree_map(jnp.zeros_like, data)
-
-
-policy_gradient.defvjp(_policy_gradient_fwd, _policy_gradient_bwd)
 
 
 class TrainState(NamedTuple):
@@ -98,6 +72,7 @@ class MetaLearner:
     algorithm: Algorithm
     policy: GaussianPolicy
     advantage_net: AdvantageNetwork | None
+    task_axis: str | None = None  # the mesh axis the tasks are sharded over (inside shard_map), or None
 
     @classmethod
     def from_config(cls, config: TrainConfig, env: Env | None = None) -> MetaLearner:
@@ -161,6 +136,15 @@ class MetaLearner:
         if "inner_lr" in params:
             return params["inner_lr"]
         return jnp.asarray(self.config.inner_lr_init if self.algorithm.adapts else 0.0)
+
+    # ------------------------------------------------------------------ the task axis
+    def local_tasks(self, tree):
+        """This device's slice of a leading task axis: all of it unless the tasks are sharded."""
+        return task_axis.local_slice(tree, self.task_axis)
+
+    def task_mean(self, tree):
+        """The mean over all tasks of per-device means (equal shards): a pmean when sharded."""
+        return task_axis.mean(tree, self.task_axis)
 
     # ------------------------------------------------------------------ inner step
     def _inner_loss(self, theta: Params, advantage_params: Params, data: tuple) -> jax.Array:
@@ -271,6 +255,9 @@ class MetaLearner:
 
         def minibatch_step(carry, indices):
             params, opt_state = carry
+            if self.task_axis is not None:
+                loss, grads = self._sharded_minibatch_gradient(params, train, test, test_advantages, indices)
+                return self.apply_gradients(params, opt_state, grads), (loss, optax.tree.norm(grads))
             if c.ppo_minibatches == 1:
                 data = (train, test, test_advantages)
             else:
@@ -286,6 +273,22 @@ class MetaLearner:
             epoch, (params, opt_state), jax.random.split(key, c.ppo_epochs)
         )
         return params, opt_state, {"outer_loss": losses[0, 0], "grad_norm": grad_norms[0, 0]}
+
+    def _sharded_minibatch_gradient(self, params, train, test, test_advantages, indices):
+        """The outer loss and gradient of the minibatch `indices` (global task indices) when sharded.
+
+        Each device weighs its own tasks by membership in the minibatch; psum adds the shards.
+        """
+        assert self.task_axis is not None
+        local = jax.tree_util.tree_leaves(test_advantages)[0].shape[0]
+        weights = task_axis.membership(indices, local, self.task_axis)
+
+        def loss(p):
+            losses = jax.vmap(self.task_outer_loss, in_axes=(None, 0, 0, 0))(p, train, test, test_advantages)
+            return jnp.sum(jnp.where(weights, losses, 0.0)) / indices.shape[0]
+
+        value, grads = jax.value_and_grad(loss)(params)
+        return task_axis.total((value, grads), self.task_axis)
 
     @property
     def single_outer_step(self) -> bool:
@@ -314,6 +317,8 @@ class MetaLearner:
         """
         c = self.config
         k = num_rollouts or c.rollouts_per_task
+        if self.task_axis is not None:  # the keys the whole batch of tasks would give this device's tasks
+            key = task_axis.local_keys(key, jax.tree_util.tree_leaves(tasks)[0].shape[0], self.task_axis)
         return rollout_tasks(
             self.env,
             self.make_policy,
@@ -352,6 +357,7 @@ class MetaLearner:
         e = score_episodes or self.config.rollouts_per_task
         keys = jax.random.split(key, 3)
         theta = params["policy"]
+        tasks = self.local_tasks(tasks)
         pre = self.sample(theta, tasks, keys[0], per_task_params=False, num_rollouts=e, deterministic=deterministic)
         reuse = k == e and not deterministic
         data = pre if reuse else self.sample(theta, tasks, keys[1], per_task_params=False, num_rollouts=k)
@@ -361,13 +367,16 @@ class MetaLearner:
             data = self.sample(adapted, tasks, step_key, per_task_params=True, num_rollouts=k)
             adapted = jax.vmap(lambda a, b: self.adapt({**params, "policy": a}, b, with_offset=False))(adapted, data)
         post = self.sample(adapted, tasks, keys[2], per_task_params=True, num_rollouts=e, deterministic=deterministic)
-        return {"pre_returns": episode_returns(pre), "post_returns": episode_returns(post)}
+        return {
+            "pre_returns": task_axis.gather(episode_returns(pre), self.task_axis),
+            "post_returns": task_axis.gather(episode_returns(post), self.task_axis),
+        }
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""
         key, task_key, train_key, test_key, update_key = jax.random.split(state.key, 5)
         params = state.params
-        tasks = self.env.sample_tasks(task_key, self.config.num_tasks)
+        tasks = self.local_tasks(self.env.sample_tasks(task_key, self.config.num_tasks))
         train = self.sample(params["policy"], tasks, train_key, per_task_params=False)
         # theta_i for sampling D_test; its VJP is the second-order path of the outer gradient
         adapted, adapt_vjp = jax.vjp(lambda p: self.adapt_tasks(p, train), params)
@@ -380,6 +389,7 @@ class MetaLearner:
 
             loss, adapted_grads = jax.value_and_grad(surrogate)(adapted)
             (grads,) = adapt_vjp(adapted_grads)
+            loss, grads = self.task_mean((loss, grads))
             new_params, opt_state = self.apply_gradients(params, state.opt_state, grads)
             stats = {"outer_loss": loss, "grad_norm": optax.tree.norm(grads)}
         else:
@@ -387,9 +397,9 @@ class MetaLearner:
                 params, state.opt_state, train, test, test_advantages, update_key
             )
         metrics = {
-            "pre_return": jnp.mean(episode_returns(train)),
-            "post_return": jnp.mean(episode_returns(test)),
-            "env_steps": jnp.sum(train.valid) + jnp.sum(test.valid),
+            "pre_return": self.task_mean(jnp.mean(episode_returns(train))),
+            "post_return": self.task_mean(jnp.mean(episode_returns(test))),
+            "env_steps": task_axis.total(jnp.sum(train.valid) + jnp.sum(test.valid), self.task_axis),
             **stats,
             **self.parameter_summaries(params),
         }
