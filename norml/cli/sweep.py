@@ -9,6 +9,7 @@ from norml.sweep import (
     EXIT_NO_COMPLETE_TRIAL,
     JOURNAL_NAME,
     SAMPLERS,
+    STORAGE_RETRY_SECONDS,
     check_counts,
     format_table,
     parse_range,
@@ -38,6 +39,14 @@ def add_parsers(sub) -> None:
         metavar="URL_OR_PATH",
         help=f"journal file path, or a database URL (postgresql://..., sqlite:///...) shared by "
         f"workers on many machines (default: DIR/{JOURNAL_NAME})",
+    )
+    p.add_argument(
+        "--storage-retry",
+        type=float,
+        default=STORAGE_RETRY_SECONDS,
+        metavar="SECONDS",
+        help="how long the workers retry a database server that is down or restarting before giving up "
+        f"(default {STORAGE_RETRY_SECONDS:.0f})",
     )
     p.add_argument("--workers", type=int, default=1, metavar="W", help="worker processes on this machine (default 1)")
     p.add_argument("--study", metavar="NAME", help="study name (default ENV-ALGO)")
@@ -76,6 +85,7 @@ def run_sweep(args) -> int:
         workers=args.workers,
         sampler=args.sampler,
         seed=args.seed,
+        storage_retry=args.storage_retry,
     )
     out, best, base = result.out, result.best, result.base
     print(format_table(list(result.rows)))

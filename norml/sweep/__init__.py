@@ -20,6 +20,15 @@ finishes the sweep. Workers on this machine draw new trials under a file lock in
 never overshoot N; workers on other machines sharing a database can overshoot by at most one
 trial each (those are marked pruned, with user attribute "surplus").
 
+A database server that restarts or goes away mid-study pauses the workers: every storage call
+that fails for a lost connection is retried with exponential backoff (0.5 s doubling, at most
+10 s apart) for up to `storage_retry` seconds (default 120, `--storage-retry`), SQLAlchemy's
+pool_pre_ping replaces the connections the restart closed, and a trial that was training
+meanwhile is told its result once the server is back, so the study still ends with N trials.
+A server down for longer ends the sweep with a SweepError naming the storage (password masked).
+(An outage within the few round trips of `study.ask`, after Optuna created a trial and before
+it stored the trial's values, can leave that trial RUNNING, counted as one a killed worker left.)
+
 From Python: `run_study(env, algo, trials=N, out=DIR, ...)` runs the same sweep and returns a
 `SweepResult` (the best trial's config and objective, every trial's row); `norml sweep` parses
 its arguments (norml/cli/sweep.py) and calls it.
@@ -52,6 +61,7 @@ from norml.sweep.study import (
 )
 from norml.sweep.workers import (
     JOURNAL_NAME,
+    STORAGE_RETRY_SECONDS,
     SweepSpec,
     _open_database,
     mask_url,
@@ -67,6 +77,7 @@ __all__ = [
     "INSTALL_HINT",
     "JOURNAL_NAME",
     "SAMPLERS",
+    "STORAGE_RETRY_SECONDS",
     "SWEPT",
     "Range",
     "SweepError",

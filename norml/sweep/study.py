@@ -18,7 +18,17 @@ from typing import Any
 from norml.config import TrainConfig, load_config_file
 from norml.fsutil import write_text_atomic
 from norml.sweep.space import SWEPT, Range, SweepError, default_space, import_optuna, make_range
-from norml.sweep.workers import JOURNAL_NAME, SweepSpec, _counted, _worker_entry, mask_url, open_storage, worker_main
+from norml.sweep.workers import (
+    JOURNAL_NAME,
+    STORAGE_RETRY_SECONDS,
+    Reconnecting,
+    SweepSpec,
+    _counted,
+    _worker_entry,
+    mask_url,
+    open_storage,
+    worker_main,
+)
 
 SAMPLERS = ("random", "tpe")
 
@@ -105,7 +115,7 @@ def check_counts(trials: int, workers: int, seed: int, prefix: str = "") -> None
             raise SweepError(f"{prefix}{name} must be >= {least}, got {value}")
 
 
-def _open_study(optuna, storage: str | None, out: Path, study_name: str, base: TrainConfig):
+def _open_study(optuna, storage: str | None, out: Path, study_name: str, base: TrainConfig, retry: float):
     """The study `study_name` (created if new) in `storage`; refuses one that sweeps another env
     or algorithm. A fresh `out` left empty by a storage that cannot open is removed."""
     created = not out.exists()
@@ -114,7 +124,7 @@ def _open_study(optuna, storage: str | None, out: Path, study_name: str, base: T
     except OSError as exc:
         raise SweepError(f"cannot create out {str(out)!r}: {exc.strerror}") from None
     try:
-        opened = open_storage(storage, out)
+        opened = open_storage(storage, out, retry)
         try:
             study = optuna.create_study(
                 storage=opened, study_name=study_name, direction="maximize", load_if_exists=True
@@ -173,6 +183,7 @@ def run_study(
     sampler: str = "random",
     seed: int = 0,
     quiet: bool = False,
+    storage_retry: float = STORAGE_RETRY_SECONDS,
 ) -> SweepResult:
     """Sweep `algo` on `env` until the study holds `trials` trials; the Python form of `norml sweep`.
 
@@ -188,13 +199,18 @@ def run_study(
       field's scale (log for the learning rates).
     - `workers` processes on this machine; `sampler` "random" (the paper's) or "tpe"; `seed` seeds
       the sampler and every trial's training. `quiet`: no progress lines on stdout.
+    - `storage_retry`: seconds to wait for a database server that is down or restarting (the
+      workers retry with exponential backoff) before a SweepError.
 
     Writes OUT/sweep.json, OUT/trials.csv and, with a complete trial, OUT/best_config.json.
-    Raises SweepError (an unknown env, bad arguments, Optuna missing, a storage that cannot open).
+    Raises SweepError (an unknown env, bad arguments, Optuna missing, a storage that cannot open
+    or a database that stays unreachable).
     """
     from norml.presets import resolve_config
 
     check_counts(trials, workers, seed)
+    if storage_retry < 0:
+        raise SweepError(f"storage_retry must be >= 0 seconds, got {storage_retry}")
     if sampler not in SAMPLERS:
         raise SweepError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
     overrides = {**(fields or {}), "seed": seed}
@@ -214,8 +230,10 @@ def run_study(
         raise SweepError(f"out {str(out)!r} exists and is not a sweep directory")
     study_name = study_name or f"{base.env}-{base.algo}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    opened, study = _open_study(optuna, storage, out, study_name, base)
-    spec = SweepSpec(str(out), storage, study_name, sampler, seed, trials, base, tuple(space.values()), quiet)
+    opened, study = _open_study(optuna, storage, out, study_name, base, storage_retry)
+    spec = SweepSpec(
+        str(out), storage, study_name, sampler, seed, trials, base, tuple(space.values()), quiet, storage_retry
+    )
     write_text_atomic(
         out / "sweep.json",
         json.dumps(
@@ -243,9 +261,13 @@ def run_study(
         )
     if workers:
         _run_workers(spec, workers)
-    study = optuna.load_study(study_name=study_name, storage=opened)
-    best = write_results(study, out)
+
+    def results():
+        study = optuna.load_study(study_name=study_name, storage=opened)
+        return write_results(study, out), tuple(trial_rows(study))
+
+    best, rows = Reconnecting(storage, storage_retry)(results)
     best_config = None
     if best is not None:
         best_config = TrainConfig.from_dict(json.loads((out / "best_config.json").read_text()))
-    return SweepResult(study_name, out, base, spec.space, tuple(trial_rows(study)), best_config)
+    return SweepResult(study_name, out, base, spec.space, rows, best_config)

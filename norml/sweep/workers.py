@@ -20,18 +20,77 @@ from norml.config import ConfigError, TrainConfig
 from norml.sweep.space import Range, SweepError, _distributions, import_optuna, make_sampler
 
 JOURNAL_NAME = "study.journal"
+STORAGE_RETRY_SECONDS = 120.0  # how long a sweep waits for a database server that went away
 
 
 def mask_url(url: str) -> str:
     return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
 
 
-def _open_database(optuna, url: str, attempts: int = 8):
+def _connection_lost(exc: BaseException) -> BaseException | None:
+    """The error in `exc`'s chain (Optuna's StorageInternalError wraps SQLAlchemy's, which wraps
+    the driver's) saying the connection to the database failed, rather than the query; or None."""
+    from sqlalchemy import exc as sa
+
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, (sa.OperationalError, sa.InterfaceError, sa.DisconnectionError)):
+            return seen
+        # the driver's own, unwrapped (psycopg.OperationalError: refused, shutting down, terminated)
+        if any(c.__name__ == "OperationalError" for c in type(seen).__mro__):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+class Reconnecting:
+    """Runs storage calls, retrying those that fail for a lost database connection with
+    exponential backoff (0.5 s doubling, at most 10 s apart) for up to `seconds` in all; then a
+    SweepError naming the storage. A server restart mid-study thus only pauses the workers."""
+
+    def __init__(self, url: str | None, seconds: float = STORAGE_RETRY_SECONDS):
+        self.shown = mask_url(url or "")
+        # a database server can go away; a journal file or an SQLite file cannot
+        self.enabled = url is not None and "://" in url and not url.startswith("sqlite")
+        self.seconds = seconds
+
+    def __call__(self, call, *args, **kwargs):
+        start, delay, warned = time.monotonic(), 0.5, False
+        while True:
+            try:
+                return call(*args, **kwargs)
+            except Exception as exc:
+                waited = time.monotonic() - start
+                lost = _connection_lost(exc) if self.enabled else None
+                if lost is None:
+                    raise
+                if waited >= self.seconds:
+                    raise SweepError(
+                        f"the database {self.shown!r} has been unreachable for {waited:.0f} s; giving up: "
+                        f"{_first_line(lost)}"
+                    ) from None
+                if not warned:  # once per outage: the sweep is waiting, not hung
+                    print(
+                        f"norml: sweep: lost the database {self.shown!r}; retrying for up to "
+                        f"{self.seconds:.0f} s: {_first_line(lost)}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    warned = True
+                time.sleep(min(delay, max(self.seconds - waited, 0.0)))
+                delay = min(2 * delay, 10.0)
+
+
+def _create_database(optuna, url: str, engine_kwargs: dict[str, Any], attempts: int):
     """RDBStorage, retried while another worker is creating the schema of a fresh database
     (the loser of that race gets a unique-key violation from the server)."""
     for attempt in range(attempts):
         try:
-            return optuna.storages.RDBStorage(url)
+            return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs)
         except ImportError:
             raise
         except Exception as exc:
@@ -41,20 +100,32 @@ def _open_database(optuna, url: str, attempts: int = 8):
             time.sleep(0.5 * (attempt + 1))
 
 
-def open_storage(storage: str | None, out_dir: Path):
-    """An Optuna storage: a journal file (default DIR/study.journal, or a path) or a database URL."""
+def _open_database(optuna, url: str, attempts: int = 8, retry_seconds: float = STORAGE_RETRY_SECONDS):
+    """RDBStorage, waiting up to `retry_seconds` for a server that is down."""
+    # pool_pre_ping: a pooled connection that a server restart closed is replaced, not used
+    engine_kwargs: dict[str, Any] = {"pool_pre_ping": True}
+    if url.startswith(("postgresql", "mysql")):
+        engine_kwargs["connect_args"] = {"connect_timeout": 10}  # an unreachable host fails fast
+    return Reconnecting(url, retry_seconds)(_create_database, optuna, url, engine_kwargs, attempts)
+
+
+def open_storage(storage: str | None, out_dir: Path, retry_seconds: float = STORAGE_RETRY_SECONDS):
+    """An Optuna storage: a journal file (default DIR/study.journal, or a path) or a database URL
+    (waiting up to `retry_seconds` for a server that is down)."""
     optuna = import_optuna()
     shown = mask_url(storage) if storage else str(out_dir / JOURNAL_NAME)
     try:
         if storage is not None and "://" in storage:
-            return _open_database(optuna, storage)
+            return _open_database(optuna, storage, retry_seconds=retry_seconds)
         path = Path(storage) if storage else out_dir / JOURNAL_NAME
         path.parent.mkdir(parents=True, exist_ok=True)
         from optuna.storages.journal import JournalFileBackend
 
         return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    except SweepError:
+        raise
     except Exception as exc:  # a driver missing, a server not reachable, a file not writable
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        first = _first_line(exc)
         if isinstance(exc, ImportError):
             # SQLAlchemy >= 2.1 maps postgresql:// to psycopg 3; postgresql+psycopg2:// picks psycopg2
             first += (
@@ -77,6 +148,7 @@ class SweepSpec:
     base: TrainConfig
     space: tuple[Range, ...]
     quiet: bool = False  # no line per finished trial
+    storage_retry: float = STORAGE_RETRY_SECONDS  # seconds to wait for a database that went away
 
 
 def _counted(trial, optuna) -> bool:
@@ -140,17 +212,21 @@ def run_trial(spec: SweepSpec, params: dict[str, float], number: int) -> tuple[f
 
 
 def worker_main(spec: SweepSpec, worker: int) -> int:
-    """Run trials until the study holds `spec.trials`; one line per finished trial."""
+    """Run trials until the study holds `spec.trials`; one line per finished trial. Every storage
+    call goes through `db`, so a database restart pauses the worker instead of ending it (a trial
+    training meanwhile is told its result once the server is back)."""
     optuna = import_optuna()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.load_study(
+    db = Reconnecting(spec.storage, spec.storage_retry)
+    study = db(
+        optuna.load_study,
         study_name=spec.study_name,
-        storage=open_storage(spec.storage, Path(spec.out_dir)),
+        storage=open_storage(spec.storage, Path(spec.out_dir), spec.storage_retry),
         sampler=make_sampler(spec.sampler, spec.seed, worker),
     )
     distributions = _distributions(optuna, {r.name: r for r in spec.space})
     while True:
-        trial = _ask(study, spec, optuna, distributions)
+        trial = db(_ask, study, spec, optuna, distributions)
         if trial is None:
             return 0
         try:
@@ -162,13 +238,14 @@ def worker_main(spec: SweepSpec, worker: int) -> int:
         except Exception as exc:  # a bug in one trial must not end the sweep
             value, attrs = None, {"error": f"{type(exc).__name__}: {exc}"}
         for key, v in attrs.items():
-            trial.set_user_attr(key, v)
+            db(trial.set_user_attr, key, v)
         shown = ", ".join(f"{k}={v:.4g}" for k, v in trial.params.items())
+        # skip_if_finished: a retried tell whose first try did reach the server
         if value is None:
-            study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            db(study.tell, trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
             line = f"trial {trial.number}: failed ({attrs.get('error')}) [{shown}]"
         else:
-            study.tell(trial, value)
+            db(study.tell, trial, value, skip_if_finished=True)
             line = f"trial {trial.number}: objective {value:.4f} [{shown}] in {attrs['seconds']:.1f} s"
         if not spec.quiet:
             print(line, flush=True)
