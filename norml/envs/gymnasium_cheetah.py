@@ -5,27 +5,31 @@ termination as the JAX env `halfcheetah-motor`, whose constants and helpers it s
 on the step path. Observations are float64 physical values, as in Gymnasium's MuJoCo envs.
 `truncated` turns true after 1000 steps; `terminated` when cos(pitch) < 0.8.
 `reset(options={"qpos": (9,), "qvel": (9,)})` starts from that exact state (a missing one of the
-two gets the usual reset noise).
+two gets the usual reset noise). `render_mode="rgb_array"`: `render()` returns MuJoCo's offscreen
+frame (H, W, 3) uint8 from a camera tracking the torso (headless: see norml.envs.render).
 """
 
 from __future__ import annotations
 
 import gymnasium
-import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from norml.envs import halfcheetah as hc
+from norml.envs.render import MujocoFrames, choose_gl_backend
+
+choose_gl_backend()  # before MuJoCo is imported: it reads MUJOCO_GL once
+import mujoco  # noqa: E402
 
 
 class HalfCheetahMotorEnv(gymnasium.Env):
     """Half cheetah whose back- and front-thigh actions are exchanged when `swap`."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / hc.DT)}
 
     def __init__(self, swap: bool = False, render_mode: str | None = None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported (only None)")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r} is not supported (None or 'rgb_array')")
         self.render_mode = render_mode
         self.swap = bool(swap)
         self.horizon = hc.HORIZON
@@ -36,6 +40,7 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, (14,), np.float64)
         self._steps = 0
         self._ready = False
+        self._frames: MujocoFrames | None = None  # opened on the first render
 
     def _observe(self) -> np.ndarray:
         return hc.observation(self.data.qpos, self.data.qvel).astype(np.float64)
@@ -90,4 +95,17 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         return self._observe(), float(reward), terminated, self._steps >= self.horizon, self._info(x_velocity)
 
     def render(self):
-        return None
+        """The current frame (H, W, 3) uint8 with render_mode="rgb_array"; None without a render mode."""
+        if self.render_mode is None:
+            return None
+        if not self._ready:
+            raise RuntimeError("call reset() before render()")
+        if self._frames is None:
+            self._frames = MujocoFrames(self.model)
+        return self._frames.frame_of(self.data)
+
+    def close(self):
+        if self._frames is not None:
+            self._frames.close()
+            self._frames = None
+        super().close()

@@ -5,6 +5,8 @@ CPU), so the dynamics have one source of truth; every value crossing the Gymnasi
 converted to numpy or Python types. The action space is the policy's Box(-1, 1) (the JAX env
 clips); observations are in physical units (before the networks' scaling); `truncated` turns
 true at the env's horizon H; `info` reports the true state (which the biased sensor hides).
+`render_mode="rgb_array"`: `render()` returns the current state drawn as a (H, W, 3) uint8 frame
+(norml.envs.render): the point with its goal and trail, the cart and its pole.
 """
 
 from __future__ import annotations
@@ -19,9 +21,12 @@ import numpy as np
 from gymnasium import spaces
 
 from norml.envs.base import Env
-from norml.envs.cartpole import THETA_LIMIT, X_LIMIT, CartpoleTask, cartpole_sensor_env
+from norml.envs.cartpole import HALF_LENGTH, TAU, THETA_LIMIT, X_LIMIT, CartpoleTask, cartpole_sensor_env
 from norml.envs.perturbations import PerturbedEnv
 from norml.envs.point import BOUND, GOAL, PointState, PointTask, point_env
+from norml.envs.render import draw_cartpole, draw_point
+
+RENDER_MODES = ["rgb_array"]
 
 
 @functools.cache
@@ -37,11 +42,10 @@ def _cpu():
 class _JaxTaskEnv(gymnasium.Env):
     """Common stepping of a functional env under one fixed task."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 50}
 
     def __init__(self, env: Env, task: Any, render_mode: str | None):
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported (only None)")
+        check_render_mode(render_mode)
         self.render_mode = render_mode
         self._env = env
         self._task = task
@@ -53,6 +57,13 @@ class _JaxTaskEnv(gymnasium.Env):
 
     def _info(self, state) -> dict:
         raise NotImplementedError
+
+    def _frame(self, state) -> np.ndarray:
+        """The state drawn as a (H, W, 3) uint8 frame."""
+        raise NotImplementedError
+
+    def _record(self, state) -> None:
+        """Called with every state reached (reset and step); a drawing's history hooks in here."""
 
     def _reset_to(self, value) -> tuple[Any, Any]:
         """(state, observation) for options["state"]; raises ValueError on a bad value."""
@@ -67,6 +78,7 @@ class _JaxTaskEnv(gymnasium.Env):
             else:
                 key = jax.random.key(int(self.np_random.integers(0, 2**31 - 1)))
                 self._state, observation = self._reset_fn(key, self._task)
+        self._record(self._state)
         return np.asarray(observation, np.float32), self._info(self._state)
 
     def step(self, action):
@@ -77,6 +89,7 @@ class _JaxTaskEnv(gymnasium.Env):
             result = self._step_fn(self._state, action, self._task)
         self._state = result.state
         self._steps += 1
+        self._record(result.state)
         return (
             np.asarray(result.observation, np.float32),
             float(result.reward),
@@ -86,17 +99,39 @@ class _JaxTaskEnv(gymnasium.Env):
         )
 
     def render(self):
-        return None
+        """The current frame (H, W, 3) uint8 with render_mode="rgb_array"; None without a render mode."""
+        if self.render_mode is None:
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        return self._frame(self._state)
+
+
+def check_render_mode(render_mode: str | None) -> None:
+    """Raises ValueError unless render_mode is None or one of RENDER_MODES."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode {render_mode!r} is not supported (None or one of {RENDER_MODES})")
 
 
 class MovePointEnv(_JaxTaskEnv):
     """The point agent whose actions are rotated by `rotation` radians (shaped or sparse reward)."""
+
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     def __init__(self, rotation: float = 0.0, sparse: bool = False, render_mode: str | None = None):
         self.rotation = float(rotation)
         self.sparse = bool(sparse)
         super().__init__(point_env(sparse=self.sparse), PointTask(jnp.float32(self.rotation)), render_mode)
         self.observation_space = spaces.Box(-BOUND, BOUND, (2,), np.float32)
+        self._trail: list[np.ndarray] = []
+
+    def _record(self, state):
+        if self._steps == 0:
+            self._trail = []
+        self._trail.append(np.asarray(state.position, np.float64))
+
+    def _frame(self, state):
+        return draw_point(state.position, GOAL, BOUND, trail=self._trail)
 
     def _reset_to(self, value):
         position = np.asarray(value, np.float32)
@@ -115,6 +150,7 @@ class CartpoleSensorBiasEnv(_JaxTaskEnv):
     """The cartpole whose pole-angle reading is off by `bias` radians; force 10 * clip(a) N."""
 
     _env: PerturbedEnv
+    metadata = {"render_modes": RENDER_MODES, "render_fps": round(1 / TAU)}
 
     def __init__(self, bias: float = 0.0, render_mode: str | None = None):
         self.bias = float(bias)
@@ -122,6 +158,10 @@ class CartpoleSensorBiasEnv(_JaxTaskEnv):
         # gym's CartPole bounds (twice the termination limits), the angle's widened by the bias
         high = np.array([2 * X_LIMIT, np.inf, 2 * THETA_LIMIT + abs(self.bias), np.inf], np.float32)
         self.observation_space = spaces.Box(-high, high, (4,), np.float32)
+
+    def _frame(self, state):
+        x, _, theta, _ = (float(v) for v in np.asarray(state.physics))
+        return draw_cartpole(x, theta, X_LIMIT, 2 * HALF_LENGTH)
 
     def _reset_to(self, value):
         physics = np.asarray(value, np.float32)

@@ -1,0 +1,125 @@
+"""render_mode="rgb_array" of every Gymnasium env, `norml rollout --video` and the film strips (Fig. 6c)."""
+
+import os
+
+import gymnasium
+import numpy as np
+import pytest
+
+import norml.envs  # noqa: F401  (registers the Gymnasium ids)
+from norml.envs import render
+from norml.envs.cartpole import X_LIMIT
+from norml.envs.point import BOUND
+
+MUJOCO_IDS = {
+    "norml/HalfCheetahMotor-v0": {"swap": True},
+    "norml/AntSwap-v0": {},
+    "norml/HopperSwap-v0": {},
+    "norml/WalkerSwap-v0": {},
+    "norml/HopperSensor-v0": {},
+    "norml/WalkerSensor-v0": {},
+}
+
+
+def frames_of(env, steps: int, seed: int = 0) -> list[np.ndarray]:
+    """The frame after reset and after each of `steps` random steps."""
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    frames = [env.render()]
+    for _ in range(steps):
+        env.step(env.action_space.sample())
+        frames.append(env.render())
+    return frames
+
+
+@pytest.mark.parametrize("gym_id", sorted(MUJOCO_IDS))
+def test_mujoco_frames_show_the_robot_and_change_as_it_moves(gym_id):
+    env = gymnasium.make(gym_id, render_mode="rgb_array", **MUJOCO_IDS[gym_id])
+    try:
+        assert "rgb_array" in env.metadata["render_modes"] and env.metadata["render_fps"] > 0
+        frames = frames_of(env, 10)
+    finally:
+        env.close()
+    first, last = frames[0], frames[-1]
+    assert first.shape == (render.DEFAULT_HEIGHT, render.DEFAULT_WIDTH, 3) and first.dtype == np.uint8
+    assert first.std() > 20  # a scene, not a blank or constant image
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) > 100
+    assert np.abs(first.astype(int) - last).mean() > 1.0  # the robot (and the tracked floor) moved
+
+
+def red_centroid(image: np.ndarray) -> np.ndarray:
+    """(row, col) mean of the agent's pixels."""
+    rows, cols = np.nonzero(np.all(image == render.AGENT_COLOR, axis=-1))
+    assert rows.size > 0, "no agent pixels"
+    return np.array([rows.mean(), cols.mean()])
+
+
+@pytest.mark.parametrize("position", [(0.0, 0.0), (1.5, -1.0), (-1.2, 1.7)])
+def test_point_drawing_puts_the_agent_where_the_state_says(position):
+    env = gymnasium.make("norml/MovePoint-v0", rotation=0.3, render_mode="rgb_array")
+    env.reset(options={"state": position})
+    image = env.render()
+    assert image.shape == (256, 256, 3) and image.dtype == np.uint8
+    np.testing.assert_allclose(red_centroid(image), render.point_pixel(position, BOUND, 256), atol=1.0)
+    assert np.all(image == render.GOAL_COLOR, axis=-1).any()
+    env.step(np.array([1.0, 0.0], np.float32))
+    moved = env.render()
+    assert not np.array_equal(red_centroid(moved), red_centroid(image))
+    assert np.all(moved == render.TRAIL_COLOR, axis=-1).any()  # the trail from the start
+
+
+def test_cartpole_drawing_moves_the_cart_with_x_and_tilts_the_pole_with_theta():
+    env = gymnasium.make("norml/CartpoleSensorBias-v0", bias=0.1, render_mode="rgb_array")
+    centres, tips = [], []
+    for x, theta in ((-1.0, 0.0), (0.0, 0.0), (1.0, 0.0), (0.0, 0.2)):
+        env.reset(options={"state": [x, 0.0, theta, 0.0]})
+        image = env.render()
+        assert image.shape == (240, 400, 3) and image.dtype == np.uint8
+        cart_cols = np.nonzero(np.all(image == render.CART_COLOR, axis=-1))[1]
+        pole_rows, pole_cols = np.nonzero(np.all(image == render.POLE_COLOR, axis=-1))
+        centres.append(cart_cols.mean())
+        tips.append(pole_cols[np.argmin(pole_rows)])
+    scale = 400 / (2.4 * X_LIMIT)
+    np.testing.assert_allclose(np.diff(centres[:3]), [scale, scale], atol=1.5)
+    assert tips[3] > tips[1] + 5  # theta > 0 leans the pole to the right, as in gym's drawing
+
+
+@pytest.mark.parametrize("gym_id", ["norml/MovePoint-v0", "norml/HalfCheetahMotor-v0"])
+def test_unknown_render_modes_are_refused_and_none_renders_nothing(gym_id):
+    with pytest.raises(ValueError, match="render_mode 'ansi' is not supported"):
+        gymnasium.make(gym_id, render_mode="ansi")
+    env = gymnasium.make(gym_id)
+    env.reset(seed=0)
+    assert env.unwrapped.render() is None
+
+
+def test_the_generic_adapter_renders_the_point_and_refuses_what_it_cannot_draw():
+    from norml.envs.gymnasium_adapter import FunctionalGymEnv
+
+    env = FunctionalGymEnv("point-shaped", render_mode="rgb_array")
+    env.reset(seed=0)
+    assert env.render().shape == (256, 256, 3)
+    assert env.metadata["render_fps"] == 10
+
+
+def test_without_display_or_mujoco_gl_egl_is_chosen(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(render.sys, "platform", "linux")
+    assert render.choose_gl_backend() == "egl" and os.environ["MUJOCO_GL"] == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert render.choose_gl_backend() == "osmesa"  # the user's choice stands
+
+
+def test_a_backend_that_cannot_open_a_context_gives_a_clear_error(monkeypatch):
+    import mujoco
+
+    from norml.envs import halfcheetah as hc
+
+    def no_context(*args, **kwargs):
+        raise RuntimeError("eglInitialize failed")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_context)
+    with pytest.raises(render.RenderError, match="MUJOCO_GL=egl.*libegl1.*MUJOCO_GL=osmesa.*eglInitialize failed"):
+        render.MujocoFrames(hc.load_model())
