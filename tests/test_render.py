@@ -123,3 +123,76 @@ def test_a_backend_that_cannot_open_a_context_gives_a_clear_error(monkeypatch):
     monkeypatch.setattr(mujoco, "Renderer", no_context)
     with pytest.raises(render.RenderError, match="MUJOCO_GL=egl.*libegl1.*MUJOCO_GL=osmesa.*eglInitialize failed"):
         render.MujocoFrames(hc.load_model())
+
+
+# ---------------------------------------------------------------------------- norml rollout --video
+TINY = dict(num_tasks=2, rollouts_per_task=2, eval_every=0, checkpoint_every=0, iterations_per_call=2, iterations=2)
+
+
+@pytest.fixture(scope="module")
+def point_run(tmp_path_factory, small_config):
+    from norml.training import train
+
+    out = tmp_path_factory.mktemp("render") / "point"
+    train(small_config(TINY), out)
+    return out
+
+
+def read_video(path) -> np.ndarray:
+    import imageio.v3 as iio
+
+    return np.stack(list(iio.imiter(path)))
+
+
+def test_rollout_video_writes_every_frame_of_every_episode_as_a_readable_mp4(point_run, tmp_path, capsys):
+    from norml.cli import main
+
+    video = tmp_path / "point.mp4"
+    args = ["rollout", str(point_run), "--task", "1.0", "--episodes", "2", "--video", str(video)]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    steps = [int(line.split("(")[1].split()[0]) for line in out.splitlines() if line.startswith("episode")]
+    frames = read_video(video)
+    assert frames.shape == (sum(steps) + len(steps), 256, 256, 3) and frames.dtype == np.uint8
+    assert f"{len(frames)} frames at 10 fps" in out
+    assert frames[0].std() > 3 and np.abs(frames[0].astype(int) - frames[steps[0]]).mean() > 0.1
+    assert [p.name for p in tmp_path.iterdir()] == ["point.mp4"]  # no temporary file left
+
+
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [("clip.avi", "must end in .mp4"), ("missing/clip.mp4", "does not exist"), ("adir.mp4", "is a directory")],
+)
+def test_rollout_video_refuses_bad_paths_before_running(point_run, tmp_path, capsys, name, message):
+    from norml.cli import main
+
+    (tmp_path / "adir.mp4").mkdir()
+    assert main(["rollout", str(point_run), "--task", "1.0", "--video", str(tmp_path / name)]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and "episode" not in captured.out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.mp4"]
+
+
+def test_a_missing_video_extra_is_named(point_run, tmp_path, capsys, monkeypatch):
+    import sys
+
+    from norml.cli import main
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails as if not installed
+    assert main(["rollout", str(point_run), "--task", "1.0", "--video", str(tmp_path / "v.mp4")]) == 2
+    assert "norml[video]" in capsys.readouterr().err and not list(tmp_path.iterdir())
+
+
+def test_a_failed_video_write_leaves_no_file_and_an_old_one_as_it_was(tmp_path):
+    from norml.envs.video import VideoWriter
+
+    target = tmp_path / "old.mp4"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError, match="stop"), VideoWriter(target, 10) as video:
+        video.append(np.zeros((32, 48, 3), np.uint8))
+        raise RuntimeError("stop")
+    assert target.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == ["old.mp4"]
+    with pytest.raises(ValueError, match="every frame must be"), VideoWriter(target, 10) as video:
+        video.append(np.zeros((32, 48, 3), np.uint8))
+        video.append(np.zeros((16, 48, 3), np.uint8))
+    assert target.read_bytes() == b"old"

@@ -65,6 +65,12 @@ def add_parsers(sub) -> None:
         help="act with the mean action (the default)",
     )
     mode.add_argument("--stochastic", dest="deterministic", action="store_false", help="sample actions")
+    rollout.add_argument(
+        "--video",
+        metavar="FILE.mp4",
+        help="also write every episode's frames, one after another, as an mp4 (needs the extra norml[video]; "
+        "rendering is headless: MUJOCO_GL=egl by default without a display)",
+    )
     rollout.set_defaults(func=run_rollout)
 
 
@@ -117,6 +123,13 @@ def run_rollout(args) -> int:
     from norml.evaluation import mean_and_half_width
 
     require_positive("--episodes", args.episodes)
+    if args.video is not None:  # a bad path or a missing extra fails before anything runs
+        from norml.envs.video import require_video_extra, video_path_problem
+
+        problem = video_path_problem(args.video)
+        if problem is not None:
+            raise CliError(problem)
+        require_video_extra()
     if args.env is not None:
         envs.spec(args.env)  # an unknown env fails before the policy loads
     loaded = load(args.policy, args.checkpoint)
@@ -129,9 +142,13 @@ def run_rollout(args) -> int:
     kwargs = dict(gym.kwargs)
     if gym.entry_point is None and env_name == policy.config.env:
         kwargs["env_kwargs"] = policy.config.env_options  # the options the policy was trained with
+    if args.video is not None:
+        kwargs["render_mode"] = "rgb_array"
     try:
         env = gymnasium.make(gym.id, **{gym.task_kwarg: task}, **kwargs)
-    except ValueError as exc:  # a task the env cannot take
+    except ValueError as exc:  # a task the env cannot take, or an env norml cannot draw
+        if args.video is not None and "render_mode" in str(exc):
+            raise CliError(f"--video: {exc}") from None
         raise CliError(f"--task {args.task}: {exc}") from None
     gym_id, task_kwarg = gym.id, gym.task_kwarg
     obs_size, act_size = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)
@@ -145,22 +162,40 @@ def run_rollout(args) -> int:
     mode = "deterministic" if args.deterministic else "stochastic"
     print(f"{kind} ({policy.config.algo}, trained on {policy.config.env}) in {gym_id} with {task_kwarg}={task}, {mode}")
     rng = np.random.default_rng(args.seed)
-    returns = []
     try:
-        for episode in range(args.episodes):
-            observation, _ = env.reset(seed=args.seed if episode == 0 else None)
-            total, steps, done = 0.0, 0, False
-            while not done:
-                action = policy.act(observation, deterministic=args.deterministic, rng=rng)
-                observation, reward, terminated, truncated, _ = env.step(action)
-                total += float(reward)
-                steps += 1
-                done = terminated or truncated
-            returns.append(total)
-            print(f"episode {episode + 1}: return {total:.4f} ({steps} steps)")
+        if args.video is None:
+            returns = _episodes(env, policy, args, rng, None)
+        else:
+            from norml.envs.video import VideoWriter
+
+            with VideoWriter(args.video, env.metadata.get("render_fps", 30)) as video:
+                returns = _episodes(env, policy, args, rng, video.append)
+            print(f"wrote {args.video} ({video.frames} frames at {video.fps:g} fps)")
     finally:
         env.close()
     mean, half_width = mean_and_half_width(returns)
     ci = f" +- {half_width:.4f} (95 % CI)" if math.isfinite(half_width) else ""
     print(f"mean return over {len(returns)} episode(s): {mean:.4f}{ci}")
     return 0
+
+
+def _episodes(env, policy, args, rng, frame_sink) -> list[float]:
+    """Run args.episodes episodes, printing each return; every frame (after each reset and
+    each step) goes to `frame_sink` when one is given. Returns the episodes' returns."""
+    returns = []
+    for episode in range(args.episodes):
+        observation, _ = env.reset(seed=args.seed if episode == 0 else None)
+        if frame_sink is not None:
+            frame_sink(env.render())
+        total, steps, done = 0.0, 0, False
+        while not done:
+            action = policy.act(observation, deterministic=args.deterministic, rng=rng)
+            observation, reward, terminated, truncated, _ = env.step(action)
+            if frame_sink is not None:
+                frame_sink(env.render())
+            total += float(reward)
+            steps += 1
+            done = terminated or truncated
+        returns.append(total)
+        print(f"episode {episode + 1}: return {total:.4f} ({steps} steps)")
+    return returns
