@@ -12,6 +12,8 @@ numbers behind each figure as tables, and a line for each figure the run set can
   trajectories_ENV        10 trajectories of the meta-policy, meta + offset and the fine-tuned
                           policy on phi = 0, for norml and maml-laf ("point-trajectories"; Fig. 4)
   pitch_ENV               body pitch of the adapted policies' rollouts, norml against dr ("pitch"; Fig. 6b)
+  film_strips_ENV         frames of one deterministic episode of each adapted policy on the swapped
+                          task, a row for norml and one for dr, rendered offscreen ("pitch"; Fig. 6c)
   rollout_counts_ENV      post-update return against the number of adaptation rollouts, norml
                           against maml, from the latest checkpoints on held-out tasks (Fig. 7)
   summary.json            final eval_post_return per seed of every (env, algo) group, with IQM,

@@ -15,7 +15,7 @@ from typing import Any
 
 from norml import envs
 from norml.algorithms import ALGORITHMS
-from norml.figures import data, plots, report
+from norml.figures import data, film, plots, report
 from norml.figures.runs import FiguresError, Run, first_with_checkpoint, has_checkpoint
 
 
@@ -120,6 +120,10 @@ def _pitch(job: Job, chosen: dict[str, Run]) -> dict:
     return data.pitch_figure_data(job.env, chosen, job.learners, job.seed)
 
 
+def _film_strips(job: Job, chosen: dict[str, Run]) -> dict:
+    return film.film_strip_figure_data(job.env, chosen, job.learners, job.seed)
+
+
 def _rollout_counts(job: Job, counted: dict[str, list[Run]]) -> dict:
     return data.rollout_count_data(job.env, counted, job.learners, job.rollout_counts, job.seed)
 
@@ -162,6 +166,16 @@ SPECS: tuple[FigureSpec, ...] = (
         _pitch,
         plots.draw_pitch,
         report.pitch_lines,
+        "no half-cheetah norml or dr runs with checkpoints",
+    ),
+    FigureSpec(
+        "film_strips",
+        "pitch",
+        "Half cheetah gait with swapped hips, film strips of fine-tuned NoRML vs DR (Fig. 6c)",
+        _select_lowest_seeds(data.PITCH_ALGOS),
+        _film_strips,
+        film.draw_film_strips,
+        film.film_strip_lines,
         "no half-cheetah norml or dr runs with checkpoints",
     ),
     FigureSpec(
