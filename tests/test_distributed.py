@@ -99,6 +99,7 @@ def test_two_processes_equal_one_in_float64(tmp_path, seeds):
         assert len(rows(tmp_path / "two" / run)) == 4  # written once: by process 0 alone
 
 
+@pytest.mark.slow
 def test_two_processes_agree_with_one_in_float32(tmp_path):
     args = [*SMALL, "--iterations", "2"]
     ((code, err),) = finish([norml([*args, "--out", str(tmp_path / "one")], env=environment(x64=False))])

@@ -65,7 +65,7 @@ def test_spaces_and_render_mode():
     assert cart.render_mode is None and cart.render() is None
     with pytest.raises(ValueError, match="render_mode"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gymnasium's own warning about the unknown mode
-        make(CARTPOLE, bias=0.0, render_mode="human")
+        make(CARTPOLE, bias=0.0, render_mode="ansi")
     with pytest.raises(RuntimeError, match="reset"):
         make(POINT).step(np.zeros(2, np.float32))
 
