@@ -181,7 +181,8 @@ def run_experiment(
         assert shard is not None
         log(f"shard {shard[0]}/{shard[1]}: no trainings (the experiment has {total}), nothing to do")
         return result
-    out.mkdir(parents=True, exist_ok=True)
+    if writer:
+        out.mkdir(parents=True, exist_ok=True)
     extra = {**exp.overrides, **(overrides or {})}
     if iterations is not None:
         extra["iterations"] = iterations

@@ -236,8 +236,9 @@ def os_reason(exc: OSError) -> str:
     return (exc.strerror or str(exc)).lower()
 
 
-def metrics_for_resume(out: str | Path, iteration: int) -> list[dict[str, Any]]:
-    """The rows up to a resume's checkpoint `iteration`, the file cut back to them (atomically).
+def metrics_for_resume(out: str | Path, iteration: int, cut: bool = True) -> list[dict[str, Any]]:
+    """The rows up to a resume's checkpoint `iteration`, the file cut back to them (atomically)
+    unless `cut=False` (a process that only reads: not process 0 of a multi-process run).
 
     RunDirError unless there is exactly one row per iteration up to it.
     """
@@ -245,7 +246,8 @@ def metrics_for_resume(out: str | Path, iteration: int) -> list[dict[str, Any]]:
     kept = read_metrics(out, upto=iteration) if (out / METRICS).exists() else []
     if len(kept) != iteration:
         raise RunDirError(f"{METRICS} in {str(out)!r} has {len(kept)} rows for a checkpoint at iteration {iteration}")
-    write_text_atomic(out / METRICS, _lines(kept))
+    if cut:
+        write_text_atomic(out / METRICS, _lines(kept))
     return kept
 
 

@@ -204,7 +204,7 @@ def _open_run(
     if out is None:
         raise RunDirError("resume needs the run directory")
     state, _ = checkpoint.load(run_dir.latest_dir(out), config)
-    kept = run_dir.metrics_for_resume(out, int(state.iteration))
+    kept = run_dir.metrics_for_resume(out, int(state.iteration), cut=writer)
     if writer:
         write_run_metadata(out, config)  # overrides given on resume are recorded
     return state, kept
