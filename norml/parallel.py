@@ -107,13 +107,6 @@ def make_mesh(num_seeds: int, num_tasks: int, eval_tasks: int = 0, devices: int 
     return Mesh(grid, (SEEDS, TASKS))
 
 
-def describe(mesh: Mesh | None) -> str:
-    if mesh is None:
-        return "1 device"
-    layout = f"{mesh.shape[SEEDS]} on the seed axis x {mesh.shape[TASKS]} on the task axis"
-    return f"{mesh.size} devices ({layout}; {jax.process_count()} process(es))"
-
-
 def _is_key(x) -> bool:
     return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
