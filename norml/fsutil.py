@@ -18,6 +18,12 @@ def write_bytes_synced(path: Path, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
+def fsync_file(path: Path) -> None:
+    """fsync a file written by someone else (a library's writer): its contents reach the disk."""
+    with open(path, "rb+") as f:
+        os.fsync(f.fileno())
+
+
 def fsync_dir(path: Path) -> None:
     """fsync a directory: the renames and new entries in it survive a power loss."""
     fd = os.open(path, os.O_RDONLY)

@@ -107,8 +107,15 @@ def make_mesh(num_seeds: int, num_tasks: int, eval_tasks: int = 0, devices: int 
     return Mesh(grid, (SEEDS, TASKS))
 
 
-def _is_key(x) -> bool:
-    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+def _map_arrays(fn, tree):
+    """`fn` on every array of `tree`; a PRNG key leaf goes through `fn` as its key data and stays a typed key."""
+
+    def one(x):
+        if hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(fn(jax.random.key_data(x)), impl=jax.random.key_impl(x))
+        return fn(x)
+
+    return jax.tree_util.tree_map(one, tree)
 
 
 def place(tree, mesh: Mesh, spec: PartitionSpec):
@@ -116,12 +123,10 @@ def place(tree, mesh: Mesh, spec: PartitionSpec):
     sharding = NamedSharding(mesh, spec)
 
     def one(x):
-        if _is_key(x):
-            return jax.random.wrap_key_data(one(jax.random.key_data(x)), impl=jax.random.key_impl(x))
         value = np.asarray(x)
         return jax.make_array_from_callback(value.shape, sharding, lambda index: value[index])
 
-    return jax.tree_util.tree_map(one, tree)
+    return _map_arrays(one, tree)
 
 
 def to_host(tree):
@@ -132,13 +137,11 @@ def to_host(tree):
     """
 
     def one(x):
-        if _is_key(x):
-            return jax.random.wrap_key_data(one(jax.random.key_data(x)), impl=jax.random.key_impl(x))
         if isinstance(x, jax.Array) and not x.is_fully_addressable:
             return np.asarray(multihost_utils.process_allgather(x, tiled=True))
         return np.asarray(jax.device_get(x))
 
-    return jax.tree_util.tree_map(one, tree)
+    return _map_arrays(one, tree)
 
 
 def barrier(name: str) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from norml.errors import NormlError
+from norml.fsutil import fsync_file
 
 EXTRA_HINT = "pip install 'norml[video]' (imageio and imageio-ffmpeg)"
 
@@ -97,6 +98,7 @@ class VideoWriter:
             if exc_type is None:
                 if self.frames == 0:
                     raise ValueError("no frames to write")
+                fsync_file(self._tmp)  # complete contents before the rename publishes them
                 os.replace(self._tmp, self.path)
         finally:
             self._tmp.unlink(missing_ok=True)
