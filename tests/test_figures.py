@@ -104,7 +104,14 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     result = make_figures([run], out)
     assert list(result["figures"]) == ["learning_curves_point-shaped"]  # nothing else without checkpoints
     report = (out / "report.md").read_text()
-    assert "training post_return" in report and len(result["skipped"]) == 4
+    assert "training post_return" in report
+    assert [line.split(":")[0] for line in result["skipped"]] == [
+        "advantage",
+        "trajectories",
+        "pitch",
+        "film_strips",
+        "rollout_counts",
+    ]  # every checkpoint-based figure says why it is missing
     summary = json.loads((out / "summary.json").read_text())["envs"]["point-shaped"]["algorithms"]["maml"]
     assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
 
@@ -331,7 +338,7 @@ def test_a_user_env_without_figure_kinds_gets_the_generic_figures(tmp_path, smal
     assert set(result["figures"]) == {"learning_curves_toy-line", "rollout_counts_toy-line"}
     for name in result["figures"]:
         assert all((out / f"{name}.{ext}").is_file() for ext in ("png", "pdf", "json"))
-    assert not [p for p in out.iterdir() if p.name.startswith(("advantage_", "trajectories_", "pitch_"))]
-    assert [line.split(":")[0] for line in result["skipped"]] == ["advantage", "trajectories", "pitch"]
+    assert not [p for p in out.iterdir() if p.name.startswith(("advantage_", "trajectories_", "pitch_", "film_"))]
+    assert [line.split(":")[0] for line in result["skipped"]] == ["advantage", "trajectories", "pitch", "film_strips"]
     assert "### toy-line" in (out / "report.md").read_text()
     assert (out / "summary.json").is_file()
