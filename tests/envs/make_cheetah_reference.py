@@ -1,10 +1,10 @@
 """Record a short mujoco-batch rollout of `halfcheetah-motor`, to pin its numerics across refactors.
 
-    python tests/make_cheetah_reference.py tests/data/cheetah_reference.npz
+    python tests/envs/make_cheetah_reference.py tests/envs/data/cheetah_reference.npz
 
-tests/data/cheetah_reference.npz was written by this script at commit e0d5cb4 (before the
+tests/envs/data/cheetah_reference.npz was written by this script at commit e0d5cb4 (before the
 cheetah became the generic MuJoCo robot under an ActuatorPermutation). `rollout()` is also what
-tests/test_mujoco_robots.py compares against it.
+tests/envs/test_mujoco_robot.py compares against it.
 """
 
 from __future__ import annotations
