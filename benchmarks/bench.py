@@ -2,6 +2,7 @@
 
     python benchmarks/bench.py                       # point envs, all algorithms
     python benchmarks/bench.py --envs point-shaped --algos norml --whole-process
+    python benchmarks/bench.py --envs point-shaped --algos norml --sweep-trials 5
 
 For each (env, algo): compile seconds of the training program, seconds per meta-iteration,
 training env-steps/s (every simulated slot of D_train and D_test, M x K x H x 2 per iteration,
@@ -139,6 +140,49 @@ def whole_process(env: str, algo: str, iterations: int, cache: str | None = None
         return time.perf_counter() - start
 
 
+def sweep_trials(env: str, algo: str, trials: int, iterations: int) -> dict:
+    """Seconds per trial of `trials` trainings in one process whose configs differ only in the
+    swept hyperparameters (as a sweep worker's do): sharing the compiled programs, and compiling
+    each trial afresh (programs.clear_programs() before each: every trial's cost before
+    hyperparameters were traced inputs). The persistent compilation cache stays off."""
+    from norml.training import programs
+    from norml.training.train import train
+
+    base = resolve_config(env, algo, overrides={"iterations": iterations, "tensorboard": False})
+    factors = [2.0 ** (i % 3 - 1) for i in range(trials)]  # 1/2, 1, 2, 1/2, ... of each value
+
+    def configs():
+        for i, f in enumerate(factors):
+            yield base.replace(
+                outer_lr=base.outer_lr * f,
+                inner_lr_init=base.inner_lr_init * f,
+                log_std_init=base.log_std_init - 0.1 * i,
+            )
+
+    seconds = {}
+    for mode in ("per_trial_compile", "shared"):
+        programs.clear_programs()
+        times = []
+        for config in configs():
+            if mode == "per_trial_compile":
+                programs.clear_programs()
+            start = time.perf_counter()
+            train(config)
+            times.append(time.perf_counter() - start)
+        seconds[mode] = times
+    later = {mode: sum(t[1:]) / (trials - 1) for mode, t in seconds.items()}
+    return {
+        "env": env,
+        "algo": algo,
+        "sweep_trials": trials,
+        "iterations_per_trial": iterations,
+        "first_trial_s": round(seconds["shared"][0], 2),
+        "later_trial_s_per_trial_compile": round(later["per_trial_compile"], 2),
+        "later_trial_s_shared": round(later["shared"], 2),
+        "speedup": round(later["per_trial_compile"] / later["shared"], 2),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="point-shaped,point-sparse")
@@ -151,6 +195,13 @@ def main() -> None:
         help="also time 1000 iterations of `norml train`, cold and with a warm compilation cache",
     )
     parser.add_argument("--seeds-speedup", type=int, metavar="S", help="also time S vmapped seeds against one seed")
+    parser.add_argument(
+        "--sweep-trials",
+        type=int,
+        metavar="N",
+        help="also time N in-process trials of a sweep, shared vs compiled each",
+    )
+    parser.add_argument("--sweep-iterations", type=int, default=50, help="iterations per sweep trial")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args()
 
@@ -211,6 +262,18 @@ def main() -> None:
                 print(
                     f"whole process, 1000 iterations of {env} {algo}: cold {cold:.1f} s, warm {warm:.1f} s "
                     f"(compilation cache; {cold / warm:.2f}x)",
+                    flush=True,
+                )
+    if args.sweep_trials:
+        for env in args.envs.split(","):
+            for algo in args.algos.split(","):
+                row = sweep_trials(env, algo, args.sweep_trials, args.sweep_iterations)
+                rows.append(row)
+                print(
+                    f"{row['sweep_trials']} sweep trials of {env} {algo}, "
+                    f"{row['iterations_per_trial']} iterations each: "
+                    f"first {row['first_trial_s']} s; later trials {row['later_trial_s_shared']} s sharing the "
+                    f"programs, {row['later_trial_s_per_trial_compile']} s compiling each ({row['speedup']}x)",
                     flush=True,
                 )
     if args.json:

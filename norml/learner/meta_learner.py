@@ -21,9 +21,9 @@ normalized here.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,32 +37,11 @@ from norml.learner import task_axis
 from norml.learner.advantages import normalize_advantages, reward_advantages
 from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
 from norml.learner.policy_gradient import policy_gradient
+from norml.learner.state import HYPERPARAMETERS, TRACED, NormalizeObservation, TrainState
 from norml.networks import AdvantageNetwork, GaussianPolicy, Params
 from norml.rollouts import Batch, Policy, Transitions, episode_returns, rollout_tasks
 
 tree_map = jax.tree_util.tree_map
-
-
-class TrainState(NamedTuple):
-    params: Params
-    opt_state: Any
-    key: jax.Array
-    iteration: jax.Array  # int32 scalar: iterations completed
-
-
-@dataclass(frozen=True)
-class NormalizeObservation:
-    """`env.normalize_observation` as the networks' `preprocess`.
-
-    Unlike the bound method (equal only for the same env object) it is equal, and hashes
-    equal, for equal envs, so equal configs build equal networks and learners (deploy's
-    compiled-act cache keys on the policy).
-    """
-
-    env: Env
-
-    def __call__(self, observation: jax.Array) -> jax.Array:
-        return self.env.normalize_observation(observation)
 
 
 @dataclass(frozen=True)
@@ -73,6 +52,8 @@ class MetaLearner:
     policy: GaussianPolicy
     advantage_net: AdvantageNetwork | None
     task_axis: str | None = None  # the mesh axis the tasks are sharded over (inside shard_map), or None
+    # the traced values of HYPERPARAMETERS inside a program (`bind`); None: the config's
+    hyperparams: dict[str, jax.Array] | None = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_config(cls, config: TrainConfig, env: Env | None = None) -> MetaLearner:
@@ -106,36 +87,63 @@ class MetaLearner:
     # ------------------------------------------------------------------ parameters
     def init_params(self, key: jax.Array) -> Params:
         policy_key, advantage_key = jax.random.split(key)
-        theta = self.policy.init(policy_key)
+        hyperparams = self._hyperparams()
+        theta = self.policy.init(policy_key, hyperparams["log_std_init"])
         params = {"policy": theta}
         if self.algorithm.offset:
             params["offset"] = tree_map(jnp.zeros_like, theta)
+        alpha = hyperparams["inner_lr_init"]
         if self.algorithm.adapts and self.config.inner_lr_type == "scalar":
-            params["inner_lr"] = jnp.asarray(self.config.inner_lr_init, jnp.result_type(float))
+            params["inner_lr"] = jnp.asarray(alpha, jnp.result_type(float))
         elif self.algorithm.adapts and self.config.inner_lr_type == "per_parameter":
-            params["inner_lr"] = tree_map(lambda p: jnp.full_like(p, self.config.inner_lr_init), theta)
+            params["inner_lr"] = tree_map(lambda p: jnp.full_like(p, alpha), theta)
         if self.advantage_net is not None:
             params["advantage"] = self.advantage_net.init(advantage_key)
         return params
 
+    # ------------------------------------------------------------------ hyperparameters as data
+    def hyperparameters(self) -> dict[str, jax.Array]:
+        """The config's HYPERPARAMETERS as scalars of the default float: a TrainState's `hyperparams`.
+
+        Strongly typed, so that no path (a sharded state loses weak types) computes with them at
+        another precision, e.g. Adam's linear schedule in float32 beside float64 parameters."""
+        dtype = jnp.result_type(float)
+        return {name: jnp.asarray(getattr(self.config, name), dtype) for name in HYPERPARAMETERS}
+
+    def bind(self, hyperparams: dict[str, jax.Array]) -> MetaLearner:
+        """This learner reading HYPERPARAMETERS from `hyperparams` (traced inside a program)."""
+        return dataclasses.replace(self, hyperparams=hyperparams)
+
+    def structure(self) -> MetaLearner:
+        """This learner without the values of HYPERPARAMETERS: equal (and hashing equal) for every
+        config that differs only in them, so one compiled program serves them all."""
+        traced = dict.fromkeys(HYPERPARAMETERS, TRACED)
+        policy = dataclasses.replace(self.policy, log_std_init=TRACED)
+        return dataclasses.replace(self, config=self.config.replace(**traced), policy=policy, hyperparams=None)
+
+    def _hyperparams(self) -> dict[str, jax.Array]:
+        return self.hyperparams if self.hyperparams is not None else self.hyperparameters()
+
     @property
     def optimizer(self) -> optax.GradientTransformation:
         c = self.config
+        beta = self._hyperparams()["outer_lr"]
         steps = c.iterations * c.ppo_epochs * c.ppo_minibatches
-        lr = optax.linear_schedule(c.outer_lr, 0.0, steps) if c.lr_schedule == "linear" else c.outer_lr
+        lr = optax.linear_schedule(beta, 0.0, steps) if c.lr_schedule == "linear" else beta
         adam = optax.adam(lr, b1=c.adam_b1, b2=c.adam_b2, eps=c.adam_eps)
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), adam) if c.max_grad_norm > 0 else adam
 
     def init(self, key: jax.Array) -> TrainState:
         init_key, run_key = jax.random.split(key)
         params = self.init_params(init_key)
-        return TrainState(params, self.optimizer.init(params), run_key, jnp.zeros((), jnp.int32))
+        zero = jnp.zeros((), jnp.int32)
+        return TrainState(params, self.optimizer.init(params), run_key, zero, self._hyperparams())
 
     def inner_lr(self, params: Params):
         """alpha: a scalar, or a pytree shaped like the policy (Meta-SGD)."""
         if "inner_lr" in params:
             return params["inner_lr"]
-        return jnp.asarray(self.config.inner_lr_init if self.algorithm.adapts else 0.0)
+        return self._hyperparams()["inner_lr_init"] if self.algorithm.adapts else jnp.zeros(())
 
     # ------------------------------------------------------------------ the task axis
     def local_tasks(self, tree):
@@ -374,6 +382,8 @@ class MetaLearner:
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""
+        if self.hyperparams is None:  # beta and a fixed alpha come in with the state, traced
+            return self.bind(state.hyperparams).iteration(state)
         key, task_key, train_key, test_key, update_key = jax.random.split(state.key, 5)
         params = state.params
         tasks = self.local_tasks(self.env.sample_tasks(task_key, self.config.num_tasks))
@@ -407,7 +417,7 @@ class MetaLearner:
         metrics["parameters_finite"] = jnp.all(
             jnp.stack([jnp.all(jnp.isfinite(p)) for p in jax.tree_util.tree_leaves(new_params)])
         )
-        return TrainState(new_params, opt_state, key, state.iteration + 1), metrics
+        return TrainState(new_params, opt_state, key, state.iteration + 1, state.hyperparams), metrics
 
     def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:
         out = {

@@ -252,6 +252,9 @@ def worker_main(spec: SweepSpec, worker: int) -> int:
 
 
 def _worker_entry(spec: SweepSpec, worker: int) -> None:  # a spawned process
+    from norml.compilation_cache import enable_compilation_cache
+
+    enable_compilation_cache()  # as the norml command does: workers load what another compiled
     try:
         code = worker_main(spec, worker)
     except KeyboardInterrupt:

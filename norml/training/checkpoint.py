@@ -128,7 +128,8 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
     root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     iteration = int(state.iteration)
-    payload, record = encode_tree(state._replace(key=jax.random.key_data(state.key)))
+    # hyperparams are the config's (in meta.json), not state to restore
+    payload, record = encode_tree(state._replace(key=jax.random.key_data(state.key), hyperparams={}))
     meta = {
         "format_version": FORMAT_VERSION,
         "norml_version": norml.__version__,
@@ -197,9 +198,9 @@ def load(checkpoint: str | Path, config: TrainConfig | None = None) -> tuple[Tra
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: cannot read arrays.npz ({exc.strerror})") from None
     learner = MetaLearner.from_config(config)
     template = jax.eval_shape(learner.init, jax.random.key(0))
-    template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
+    template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key), hyperparams={})
     state = decode_tree(payload, meta.get("arrays_sha256"), template, f"checkpoint {str(checkpoint)!r}")
-    state = state._replace(key=jax.random.wrap_key_data(state.key))
+    state = state._replace(key=jax.random.wrap_key_data(state.key), hyperparams=learner.hyperparameters())
     if int(state.iteration) != meta.get("iteration"):
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: iteration in meta.json and arrays disagree")
     return jax.device_put(state), config

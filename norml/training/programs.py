@@ -9,6 +9,7 @@ of the tasks, the learner averages over the task axis, and the metrics come back
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import jax
@@ -104,9 +105,16 @@ def make_chunk_runner(
     one-seed case, several seeds train in one compiled program. One seed loops over the squeezed
     state, so its program is the plain, unbatched one. With `mesh`, the state is sharded over
     its seed axis (`norml.parallel.place`) and the metrics come back replicated.
+
+    Kept per `learner.structure()`: the configs of a sweep's trials, which differ only in
+    hyperparameters (the state's traced `hyperparams` and initial parameters), share one program.
     """
+    return _chunk_runner(learner.structure(), int(state.iteration.shape[0]), mesh)
+
+
+@functools.lru_cache(maxsize=16)
+def _chunk_runner(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable[[TrainState, int], tuple]:
     chunk = learner.config.iterations_per_call
-    num_seeds = int(state.iteration.shape[0])
     if mesh is None:
         return jax.jit(_seeds_chunk(learner, num_seeds, chunk), compiler_options=compiler_options())
     local = _seeds_chunk(_sharded(learner), num_seeds // mesh.shape[SEEDS], chunk)
@@ -120,18 +128,29 @@ def make_chunk_runner(
 
 def make_evaluation_program(
     learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None = None
-) -> Callable[[dict, int], dict[str, jax.Array]]:
-    """A jitted (params[seeds], iteration) -> {"pre_returns", "post_returns"}: [seeds, tasks, episodes].
+) -> Callable[[dict, dict, int], dict[str, jax.Array]]:
+    """A jitted (params[seeds], hyperparams[seeds], iteration) -> {"pre_returns", "post_returns"}:
+    [seeds, tasks, episodes]. `hyperparams` are a TrainState's (the fixed alpha adapts).
 
     Held-out tasks (`eval_tasks` of them) with the randomness of EVAL_SEED folded with the
     iteration, so every seed and every evaluation of the same iteration sees the same episodes.
+    Kept per `learner.structure()`: configs that differ only in hyperparameters share it.
     """
+    return _evaluation_program(learner.structure(), num_seeds, mesh)
+
+
+@functools.lru_cache(maxsize=16)
+def _evaluation_program(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable:
     tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
 
     def program(evaluator: MetaLearner, seeds: int) -> Callable:
-        def run(params, iteration):
+        def run(params, hyperparams, iteration):
             key = jax.random.fold_in(jax.random.key(EVAL_SEED), iteration)
-            return over_seeds(lambda p, k: evaluator.evaluate(p, tasks, k), seeds, in_axes=(0, None))(params, key)
+
+            def evaluate(p, h, k):
+                return evaluator.bind(h).evaluate(p, tasks, k)
+
+            return over_seeds(evaluate, seeds, in_axes=(0, 0, None))(params, hyperparams, key)
 
         return run
 
@@ -139,10 +158,10 @@ def make_evaluation_program(
         return jax.jit(program(learner, num_seeds), compiler_options=compiler_options())
     local = program(_sharded(learner), num_seeds // mesh.shape[SEEDS])
 
-    def body(params, iteration):
-        return jax.lax.all_gather(local(params, iteration), SEEDS, axis=0, tiled=True)
+    def body(params, hyperparams, iteration):
+        return jax.lax.all_gather(local(params, hyperparams, iteration), SEEDS, axis=0, tiled=True)
 
-    return jax.jit(_shard_map(body, mesh, (P(SEEDS), P()), P()), compiler_options=compiler_options())
+    return jax.jit(_shard_map(body, mesh, (P(SEEDS), P(SEEDS), P()), P()), compiler_options=compiler_options())
 
 
 def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None = None) -> Callable[..., list[dict]]:
@@ -156,7 +175,7 @@ def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None =
     def evaluate(state: TrainState, iteration: int | None = None) -> list[dict]:
         """`iteration` (the iterations done; default: read from a one-device `state`) seeds the episodes."""
         iteration = int(state.iteration[0]) if iteration is None else iteration
-        out = parallel.to_host(run(state.params, iteration))
+        out = parallel.to_host(run(state.params, state.hyperparams, iteration))
         results = []
         for i in range(num_seeds):
             pre, pre_hw = per_task_mean_and_ci(
@@ -177,5 +196,18 @@ def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None =
 
 
 def init_states(learner: MetaLearner, seeds: list[int]) -> TrainState:
-    """The initial states of `seeds`, stacked on a leading seed axis (one compile, not ~100 eager ops)."""
-    return jax.jit(over_seeds(learner.init, len(seeds)))(jnp.stack([jax.random.key(s) for s in seeds]))
+    """The initial states of `seeds`, stacked on a leading seed axis (one compile, not ~100 eager ops;
+    one program for configs that differ only in hyperparameters)."""
+    keys = jnp.stack([jax.random.key(s) for s in seeds])
+    return _init_program(learner.structure(), len(seeds))(keys, learner.hyperparameters())
+
+
+@functools.lru_cache(maxsize=16)
+def _init_program(learner: MetaLearner, num_seeds: int) -> Callable:
+    return jax.jit(over_seeds(lambda key, h: learner.bind(h).init(key), num_seeds, in_axes=(0, None)))
+
+
+def clear_programs() -> None:
+    """Forget the compiled programs kept per learner structure (the next training compiles afresh)."""
+    for cached in (_chunk_runner, _evaluation_program, _init_program):
+        cached.cache_clear()

@@ -1,14 +1,16 @@
 """Short trainings whose metrics and parameters pin the numerics across refactors.
 
-`python tests/golden_training.py OUT.json` writes them; tests/data/golden_training.json was
+`python tests/training/golden_training.py OUT.json` writes them; tests/training/data/golden_training.json was
 written by commit c4d2e7e (before the env registry, the perturbation transforms and the
-architecture redesign of issue 11), with the jax/jaxlib versions recorded in it.
+architecture redesign of issue 11) and rewritten on another machine (tests/training/test_golden_training.py
+says why), with the jax/jaxlib versions and the CPU's features recorded in it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import platform
 import sys
 
 import jax
@@ -23,6 +25,20 @@ CASES = (
 )
 HORIZONS = {"point-shaped": 10, "point-sparse": 30, "cartpole-sensor": 60}
 TIMING_KEYS = ("wall_time", "time_per_iteration", "env_steps_per_second")
+
+
+def cpu_features() -> str:
+    """The machine and its SIMD extensions ("x86_64: avx avx2 fma ..."): XLA's CPU code uses
+    what the host has, so vector widths and fused multiply-adds, and with them the rounding of
+    every reduction, follow these."""
+    machine = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next(line for line in f if line.startswith(("flags", "Features"))).split(":", 1)[1].split()
+    except (OSError, StopIteration):
+        return f"{machine}: {platform.processor()}"
+    simd = ("avx", "fma", "sse4", "f16c", "amx", "asimd", "sve", "neon")
+    return f"{machine}: {' '.join(sorted(f for f in flags if f.startswith(simd)))}"
 
 
 def run_case(env: str, algo: str) -> dict:
@@ -51,7 +67,7 @@ def run_case(env: str, algo: str) -> dict:
 def main(path: str) -> None:
     import jaxlib
 
-    out = {"versions": {"jax": jax.__version__, "jaxlib": jaxlib.__version__}}
+    out = {"versions": {"jax": jax.__version__, "jaxlib": jaxlib.__version__}, "cpu": cpu_features()}
     out["runs"] = {f"{env}/{algo}": run_case(env, algo) for env, algo in CASES}
     with open(path, "w") as f:
         json.dump(out, f, indent=1)

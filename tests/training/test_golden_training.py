@@ -1,11 +1,18 @@
 """The redesign keeps the results: short trainings against metrics recorded before it.
 
-tests/data/golden_training.json was written by `tests/golden_training.py` at commit c4d2e7e,
-before the env registry, the perturbation transforms and the architecture work of issue 11. On
-the jax/jaxlib it records, every metric and every parameter byte must be identical.
+tests/training/data/golden_training.json was first written by `tests/training/golden_training.py` at
+commit c4d2e7e, before the env registry, the perturbation transforms and the architecture work
+of issue 11, and every commit since reproduced it bit for bit on the machine kind it was
+recorded on. On 2026-12-17 another machine ("x86_64: avx avx2 f16c fma sse4_1 sse4_2 sse4a",
+an AMD EPYC) reproduced it only to rounding: XLA's CPU code uses the host's SIMD extensions,
+so vector widths and fused multiply-adds, and with them the rounding of reductions, differ.
+There the code before and after hyperparameters became traced inputs gave the identical record
+(every metric and parameter byte), which agrees with c4d2e7e's within the tolerances below, and
+that record replaced the first one, now with the CPU's features in it. With the jax/jaxlib and
+the CPU features it records, every metric and every parameter byte must be identical.
 
-On other versions (the lowest-versions CI: jax 0.8.0, optax 0.2.5) XLA rounds differently, and
-the differences grow: Adam's step is lr * m / sqrt(v) whatever a gradient component's size, so
+On other versions (the lowest-versions CI: jax 0.8.0, optax 0.2.5) or other CPUs XLA rounds
+differently, and the differences grow: Adam's step is lr * m / sqrt(v) whatever a gradient component's size, so
 a component that rounding flips near zero moves its parameter by a whole step. Parameters then
 differ by up to ~lr per step, and three iterations of 20-60-step rollouts carry that into the
 returns. The cross-version check is therefore on what training is for, with tolerances about
@@ -27,10 +34,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from golden_training import CASES, run_case  # noqa: E402
+from golden_training import CASES, cpu_features, run_case  # noqa: E402
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "golden_training.json").read_text())
 SAME_VERSIONS = GOLDEN["versions"] == {"jax": jax.__version__, "jaxlib": jaxlib.__version__}
+SAME_MACHINE = SAME_VERSIONS and GOLDEN.get("cpu") == cpu_features()
 
 
 @pytest.mark.parametrize("case", [f"{env}/{algo}" for env, algo in CASES])
@@ -38,7 +46,7 @@ def test_training_matches_the_recorded_run(case):
     env, algo = case.split("/")
     got, want = run_case(env, algo), GOLDEN["runs"][case]
     assert [sorted(row) for row in got["metrics"]] == [sorted(row) for row in want["metrics"]]
-    if SAME_VERSIONS:
+    if SAME_MACHINE:
         assert got["metrics"] == want["metrics"]
         assert got["params_sha256"] == want["params_sha256"]
     else:

@@ -1,0 +1,76 @@
+"""Hyperparameters as traced inputs: configs that differ only in beta, alpha and the initial
+log-std share one compiled program, and each run still trains with its own values."""
+
+import jax
+import numpy as np
+import pytest
+from jax import monitoring
+
+from norml.learner import HYPERPARAMETERS, MetaLearner
+from norml.sweep.space import SWEPT
+from norml.training import programs
+from norml.training.train import train
+
+TINY = dict(iterations=2, num_tasks=4, rollouts_per_task=5, horizon=10, eval_every=2, eval_tasks=2)
+TINY.update(iterations_per_call=2, tensorboard=False, ppo_epochs=1, ppo_minibatches=1)
+A = dict(outer_lr=6e-3, inner_lr_init=10.0, log_std_init=-0.75)
+B = dict(outer_lr=1e-3, inner_lr_init=3.0, log_std_init=-1.5)
+
+_compiles: list[str] = []
+monitoring.register_event_duration_secs_listener(
+    lambda event, secs, **kw: _compiles.append(event) if event.endswith("backend_compile_duration") else None
+)
+
+
+def compiles_during(fn):
+    before = len(_compiles)
+    out = fn()
+    return out, len(_compiles) - before
+
+
+def test_the_swept_fields_are_the_traced_ones():
+    assert SWEPT == HYPERPARAMETERS
+
+
+def test_structure_forgets_exactly_the_hyperparameters(small_config):
+    a, b = (MetaLearner.from_config(small_config(TINY, h)) for h in (A, B))
+    assert a != b and a.structure() == b.structure() and hash(a.structure()) == hash(b.structure())
+    assert all(np.isnan(getattr(a.structure().config, name)) for name in HYPERPARAMETERS)
+    other = MetaLearner.from_config(small_config(TINY, A, num_tasks=8))
+    assert other.structure() != a.structure()  # a structural field is kept
+
+
+def test_configs_differing_in_hyperparameters_share_every_program(small_config):
+    train(small_config(TINY, A))  # compiles (or finds) init, the chunk and the evaluation
+    result, compiled = compiles_during(lambda: train(small_config(TINY, B)))
+    assert compiled == 0
+    first = result.metrics[0]  # the parameters before the first update: B's own values
+    assert first["log_std"] == pytest.approx(B["log_std_init"])
+    assert first["inner_lr_norm"] == pytest.approx(B["inner_lr_init"])  # norml's fixed alpha
+    _, compiled = compiles_during(lambda: train(small_config(TINY, A, num_tasks=8)))
+    assert compiled > 0  # another structure is another program
+
+
+@pytest.mark.parametrize("beta", [2e-3, 5e-2])
+def test_adams_first_step_moves_the_parameters_by_the_traced_rate(small_config, beta):
+    """Adam's first step is beta * g / (|g| + eps) per element: the largest move is beta."""
+    config = small_config(TINY, A, outer_lr=beta, iterations=1, iterations_per_call=1, eval_every=0)
+    learner = MetaLearner.from_config(config)
+    state = programs.init_states(learner, [0])
+    runner = programs.make_chunk_runner(learner, state)
+    after, _ = runner(state, 1)
+    moves = jax.tree_util.tree_map(
+        lambda x, y: np.max(np.abs(np.asarray(x) - np.asarray(y))), after.params, state.params
+    )
+    assert max(jax.tree_util.tree_leaves(moves)) == pytest.approx(beta, rel=1e-3)
+
+
+def test_a_shared_program_carries_nothing_from_one_run_to_the_next(small_config):
+    programs.clear_programs()
+    alone = train(small_config(TINY, B)).metrics
+    train(small_config(TINY, A))
+    again = train(small_config(TINY, B)).metrics
+    timing = ("wall_time", "time_per_iteration", "env_steps_per_second")
+    assert [{k: v for k, v in r.items() if k not in timing} for r in again] == [
+        {k: v for k, v in r.items() if k not in timing} for r in alone
+    ]
