@@ -1,4 +1,5 @@
 import os
+import sys
 
 import pytest
 
@@ -25,3 +26,14 @@ def small_config():
         return resolve_config(env, algo, overrides=overrides)
 
     return make
+
+
+@pytest.fixture(autouse=True)
+def _fresh_programs():
+    """Each test compiles its own programs: training keeps them per learner structure within a
+    process, and a test that monkeypatches traced code (a poisoned iteration) must not leave its
+    programs to the next."""
+    yield
+    programs = sys.modules.get("norml.training.programs")  # conftest itself imports no JAX
+    if programs is not None:
+        programs.clear_programs()

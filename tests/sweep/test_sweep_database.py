@@ -225,7 +225,10 @@ def test_sweep_survives_a_server_restart(own_server, tmp_path):
     with open(out, "w") as stdout, open(err, "w") as stderr:
         sweep = subprocess.Popen(cmd, stdout=stdout, stderr=stderr, text=True)
     try:
-        _wait_for("a running trial", lambda: "RUNNING" in _trial_states(own_server.url), sweep)
+        # both workers training their first trial (compiling: seconds), so the outage meets
+        # trainings; an outage that cut the call creating a trial could leave it RUNNING (Optuna
+        # creates it before the reply is lost), which later trials, fast on shared programs, make likely
+        _wait_for("two running trials", lambda: _trial_states(own_server.url).count("RUNNING") == 2, sweep)
         own_server.stop()
         # down until a worker has met the outage (a trial ending: its result cannot be told)
         _wait_for("a worker retrying", lambda: "lost the database" in err.read_text(), sweep)
@@ -238,8 +241,12 @@ def test_sweep_survives_a_server_restart(own_server, tmp_path):
     assert f"lost the database {own_server.url!r}; retrying for up to 600 s" in err.read_text()
     study = optuna.load_study(study_name="point-shaped-norml", storage=own_server.url)
     trials = study.get_trials()
-    assert [t.number for t in trials if t.state == optuna.trial.TrialState.COMPLETE] == [0, 1, 2, 3, 4, 5]
-    assert len(trials) == 6, [t.state for t in trials]  # the restart left no trial failed or running
+    states = [(t.number, t.state.name, t.user_attrs.get("error")) for t in trials]
+    assert [t.number for t in trials if t.state == optuna.trial.TrialState.COMPLETE] == [0, 1, 2, 3, 4, 5], (
+        states,
+        err.read_text()[-2000:],
+    )
+    assert len(trials) == 6, states  # the restart left no trial failed or running
     assert "best: trial" in out.read_text()
 
 

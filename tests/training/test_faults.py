@@ -16,7 +16,7 @@ import pytest
 from norml.cli import main
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
-from norml.training import checkpoint, train
+from norml.training import checkpoint, programs, train
 from norml.training.train import NonFiniteError
 
 
@@ -78,7 +78,8 @@ def test_cli_reports_divergence_and_resumes_with_a_lower_learning_rate(
     assert main(args) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "non-finite value in the outer loss at iteration 13" in err[0] and "--resume" in err[0]
-    monkeypatch.undo()  # the fault is gone
+    monkeypatch.undo()  # the fault is gone, and so are the programs compiled with it
+    programs.clear_programs()
     assert main(["train", "--resume", str(out), "--outer-lr", "1e-4", "--quiet"]) == 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 21))
