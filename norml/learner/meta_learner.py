@@ -33,7 +33,7 @@ from norml import envs
 from norml.algorithms import Algorithm, get_algorithm
 from norml.config import TrainConfig
 from norml.envs.base import Env, Task
-from norml.learner import task_axis
+from norml.learner import ppo_epochs, task_axis
 from norml.learner.advantages import normalize_advantages, reward_advantages
 from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
 from norml.learner.policy_gradient import policy_gradient
@@ -257,46 +257,8 @@ class MetaLearner:
         return optax.apply_updates(params, updates), opt_state
 
     def update(self, params, opt_state, train: Batch, test: Batch, test_advantages, key):
-        """PPO epochs x minibatches (over tasks) of Adam steps on the outer loss."""
-        c = self.config
-        size = c.num_tasks // c.ppo_minibatches
-
-        def minibatch_step(carry, indices):
-            params, opt_state = carry
-            if self.task_axis is not None:
-                loss, grads = self._sharded_minibatch_gradient(params, train, test, test_advantages, indices)
-                return self.apply_gradients(params, opt_state, grads), (loss, optax.tree.norm(grads))
-            if c.ppo_minibatches == 1:
-                data = (train, test, test_advantages)
-            else:
-                data = tree_map(lambda a: a[indices], (train, test, test_advantages))
-            loss, grads = jax.value_and_grad(self.outer_loss)(params, *data)
-            return self.apply_gradients(params, opt_state, grads), (loss, optax.tree.norm(grads))
-
-        def epoch(carry, key):
-            order = jax.random.permutation(key, c.num_tasks) if c.ppo_minibatches > 1 else jnp.arange(c.num_tasks)
-            return jax.lax.scan(minibatch_step, carry, order.reshape(c.ppo_minibatches, size))
-
-        (params, opt_state), (losses, grad_norms) = jax.lax.scan(
-            epoch, (params, opt_state), jax.random.split(key, c.ppo_epochs)
-        )
-        return params, opt_state, {"outer_loss": losses[0, 0], "grad_norm": grad_norms[0, 0]}
-
-    def _sharded_minibatch_gradient(self, params, train, test, test_advantages, indices):
-        """The outer loss and gradient of the minibatch `indices` (global task indices) when sharded.
-
-        Each device weighs its own tasks by membership in the minibatch; psum adds the shards.
-        """
-        assert self.task_axis is not None
-        local = jax.tree_util.tree_leaves(test_advantages)[0].shape[0]
-        weights = task_axis.membership(indices, local, self.task_axis)
-
-        def loss(p):
-            losses = jax.vmap(self.task_outer_loss, in_axes=(None, 0, 0, 0))(p, train, test, test_advantages)
-            return jnp.sum(jnp.where(weights, losses, 0.0)) / indices.shape[0]
-
-        value, grads = jax.value_and_grad(loss)(params)
-        return task_axis.total((value, grads), self.task_axis)
+        """PPO epochs x minibatches (over tasks) of Adam steps on the outer loss (norml.learner.ppo_epochs)."""
+        return ppo_epochs.update(self, params, opt_state, train, test, test_advantages, key)
 
     @property
     def single_outer_step(self) -> bool:
