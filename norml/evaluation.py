@@ -21,8 +21,11 @@ def evaluate_run(
 
     For each held-out task, the meta-policy is scored over E episodes; then it is adapted from
     K of its rollouts (each K of `adapt_rollouts`) over `adapt_steps` inner steps and the
-    adapted policy is scored over E episodes. Means run over tasks x episodes; the 95 % Student-t
-    half-widths over the task means (each task's episodes averaged first: they are correlated).
+    adapted policy is scored over E episodes. For an algorithm with an offset, theta + offset
+    without the inner step is scored too ("offset_return", with the post-adaptation episodes'
+    noise): the part of post - pre that is the same for every task. Means run over tasks x
+    episodes; the 95 % Student-t half-widths over the task means (each task's episodes averaged
+    first: they are correlated).
     """
     from pathlib import Path
 
@@ -49,7 +52,7 @@ def evaluate_run(
     e = score_episodes or config.rollouts_per_task
 
     def evaluator(k: int):
-        return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic))
+        return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic, True))
 
     rows = []
     for k in adapt_rollouts:
@@ -65,6 +68,8 @@ def evaluate_run(
                 "post_return_ci95": post_hw,
             }
         )
+        if "offset_returns" in out:
+            rows[-1]["offset_return"], rows[-1]["offset_return_ci95"] = per_task_mean_and_ci(out["offset_returns"])
     return {
         "run_dir": str(run_dir),
         "checkpoint": path.name,

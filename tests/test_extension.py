@@ -74,6 +74,7 @@ def test_a_user_env_trains_evaluates_adapts_rolls_out_and_draws(toy_module, tmp_
     assert main(["eval", str(run), "--rollouts", "1,3", "--json", str(tmp_path / "eval.json")]) == 0
     evaluation = json.loads((tmp_path / "eval.json").read_text())
     assert evaluation and "post" in json.dumps(evaluation)
+    assert {"post_return", "offset_return"} <= set(evaluation["results"][0])  # norml: theta + offset scored too
 
     # a log recorded in the env's Gymnasium version (the generic adapter), without rewards
     env = gymnasium.make("toyext/Cart-v0", task=[-1.0])

@@ -51,11 +51,16 @@ def run(args) -> int:
         f"{report['heldout_tasks']} held-out tasks x {report['score_episodes']} episodes, "
         f"{report['adapt_steps']} adaptation step(s){', deterministic' if report['deterministic'] else ''}"
     )
-    print(f"{'K':>5}  {'pre-adaptation return':>26}  {'post-adaptation return':>26}")
+    offset = "offset_return" in report["results"][0]
+    print(
+        f"{'K':>5}  {'pre-adaptation return':>26}  {'post-adaptation return':>26}"
+        + (f"  {'theta + offset, no step':>26}" if offset else "")
+    )
     for r in report["results"]:
         print(
             f"{r['adapt_rollouts']:>5}  {r['pre_return']:>14.3f} +- {r['pre_return_ci95']:<8.3f}  "
             f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}"
+            + (f"  {r['offset_return']:>14.3f} +- {r['offset_return_ci95']:<8.3f}" if offset else "")
         )
     if args.json:
         write_text_atomic(Path(args.json), json.dumps(report, indent=2) + "\n")

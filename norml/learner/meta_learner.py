@@ -313,8 +313,11 @@ class MetaLearner:
         score_episodes: int | None = None,
         adapt_steps: int = 1,
         deterministic: bool = False,
+        offset_only: bool = False,
     ) -> dict[str, jax.Array]:
-        """Episode returns [M, E] of the meta-policy and of the policies adapted from K of its rollouts.
+        """Episode returns [M, E] of the meta-policy, of the policies adapted from K of its rollouts
+        and, with `offset_only` for an algorithm with an offset, of theta + offset without the
+        inner step ("offset_returns": how much of the adaptation is task-specific).
 
         K = `adapt_rollouts` rollouts of the meta-policy per task feed the inner step; E =
         `score_episodes` episodes score each policy (both default to rollouts_per_task, and then
@@ -337,10 +340,14 @@ class MetaLearner:
             data = self.sample(adapted, tasks, step_key, per_task_params=True, num_rollouts=k)
             adapted = jax.vmap(lambda a, b: self.adapt({**params, "policy": a}, b, with_offset=False))(adapted, data)
         post = self.sample(adapted, tasks, keys[2], per_task_params=True, num_rollouts=e, deterministic=deterministic)
-        return {
-            "pre_returns": task_axis.gather(episode_returns(pre), self.task_axis),
-            "post_returns": task_axis.gather(episode_returns(post), self.task_axis),
-        }
+        out = {"pre_returns": episode_returns(pre), "post_returns": episode_returns(post)}
+        if offset_only and self.algorithm.offset:  # theta + offset alone, with the post episodes' noise
+            shifted = tree_map(jnp.add, theta, params["offset"])
+            offset = self.sample(
+                shifted, tasks, keys[2], per_task_params=False, num_rollouts=e, deterministic=deterministic
+            )
+            out["offset_returns"] = episode_returns(offset)
+        return {name: task_axis.gather(returns, self.task_axis) for name, returns in out.items()}
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""

@@ -221,3 +221,28 @@ def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
         state, metrics = step(state)
     assert int(state.iteration) == 3
     assert all(np.isfinite(float(v)) for v in metrics.values())
+
+
+@pytest.mark.parametrize("algo", ["norml", "maml-offset"])
+def test_offset_only_evaluation_is_the_adaptation_without_its_step(algo, tiny_learner):
+    # with alpha = 0 the adapted policy is theta + offset exactly, and the offset-only
+    # episodes share the post-adaptation noise: the returns must be equal, not just close
+    learner = tiny_learner(algo, inner_lr_init=0.0, inner_lr_type="fixed")
+    params, _, _, _ = sampled_problem(learner)
+    tasks = learner.env.heldout_tasks(3)
+    out = jax.jit(lambda p, k: learner.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
+    assert out["offset_returns"].shape == out["post_returns"].shape == (3, learner.config.rollouts_per_task)
+    np.testing.assert_array_equal(out["offset_returns"], out["post_returns"])
+    # with a step, the adapted policies differ per task and so do their returns
+    stepped = tiny_learner(algo, inner_lr_init=0.3, inner_lr_type="fixed")
+    out = jax.jit(lambda p, k: stepped.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
+    assert not np.allclose(out["offset_returns"], out["post_returns"])
+    # and the offset itself matters: theta alone (the pre-adaptation policy) scores otherwise
+    assert not np.allclose(out["offset_returns"], out["pre_returns"])
+
+
+def test_offset_only_returns_need_an_offset(tiny_learner):
+    learner = tiny_learner("maml-laf")
+    params = learner.init_params(jax.random.key(0))
+    out = learner.evaluate(params, learner.env.heldout_tasks(2), jax.random.key(1), offset_only=True)
+    assert set(out) == {"pre_returns", "post_returns"}

@@ -219,6 +219,7 @@ def test_cli_resume_and_eval(tmp_path, capsys):
     report = json.loads((tmp_path / "e.json").read_text())
     assert [r["adapt_rollouts"] for r in report["results"]] == [1, 3] and report["heldout_tasks"] == 4
     assert "post-adaptation" in printed
+    assert "theta + offset" not in printed and "offset_return" not in report["results"][0]  # maml has no offset
     assert main(["eval", str(tmp_path / "nothing")]) == 2
     assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
