@@ -76,6 +76,19 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("norml", "maml"),
             (0,),
         ),
+        # beyond the paper: NoRML on Gymnasium's v5 robots with their presets (norml.presets),
+        # 100 iterations; `norml eval` on each seed splits post - pre into offset and inner step
+        *(
+            Experiment(
+                family,
+                f"beyond the paper: NoRML on {family}, 100 iterations",
+                family,
+                ("norml",),
+                (0, 1, 2),
+                {"iterations": 100},
+            )
+            for family in ("hopper-swap", "hopper-sensor", "walker-swap", "walker-sensor", "ant-swap")
+        ),
     )
 }
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from norml import envs
+from norml.algorithms import ALGORITHM_NAMES
 from norml.config import ConfigError, TrainConfig, apply_overrides, coerce, validate
 
 
@@ -79,6 +80,22 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # Without a preset: the field defaults, except where an algorithm needs otherwise (DR takes no
 # inner step). These are starting points to sweep from (`norml sweep`), not tuned values.
 ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"dr": _DR}
+
+# Gymnasium's v5 robots under swapped actuators or a biased sensor (norml.envs.locomotion). Ours,
+# not the paper's: episodes of 200 steps instead of Gymnasium's 1000 (a fifth of the simulation
+# per iteration, which 2 CPU cores need for a run within minutes), else each algorithm's defaults
+# (alpha 0.1 fixed, beta 1e-3, log-std 0, 2x50 tanh policy, 2x50 ReLU A_psi). Nothing was tuned:
+# these were checked on seed 100 only (hopper-swap and hopper-sensor, 150 iterations) before the
+# reported runs, `norml experiment FAMILY` (seeds 0-2, 100 iterations; README "The MuJoCo families").
+LOCOMOTION_FAMILIES = ("ant-swap", "hopper-swap", "walker-swap", "hopper-sensor", "walker-sensor")
+_LOCOMOTION = dict(horizon=200)
+PRESETS.update(
+    {
+        (family, algo): {**ALGORITHM_DEFAULTS.get(algo, {}), **_LOCOMOTION}
+        for family in LOCOMOTION_FAMILIES
+        for algo in ALGORITHM_NAMES
+    }
+)
 
 # `--network` overlays on any preset: the paper's networks (section 5: 2 x 50 tanh policy with
 # one log-std per action dim, 2 x 50 ReLU A_psi) or the reference code's.

@@ -146,3 +146,18 @@ def test_the_light_gymnasium_table_agrees_with_the_registrations():
         assert gym is not None and gym.entry_point is not None
         built_in[gym.id] = gym.entry_point
     assert {k: v for k, v in GYMNASIUM_ENVS.items() if k in built_in} == built_in
+
+
+@pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
+def test_mujoco_families_have_presets_of_200_step_episodes(algo):
+    from norml.presets import LOCOMOTION_FAMILIES
+
+    assert set(LOCOMOTION_FAMILIES) <= set(envs.names())
+    for family in LOCOMOTION_FAMILIES:
+        config = resolve_config(family, algo)
+        # the preset's horizon over the env's 1000, the registration's batch kept, DR without a step
+        assert (config.horizon, config.discount) == (200, 0.99)
+        assert config.num_tasks == (8 if family.endswith("-sensor") else 4)
+        assert (config.inner_lr_init == 0.0) == (algo == "dr")
+        # a command-line field still wins over the preset
+        assert resolve_config(family, algo, overrides={"horizon": 1000}).horizon == 1000
