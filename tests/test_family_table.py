@@ -1,0 +1,41 @@
+"""scripts/family_table.py: per-seed held-out returns of the meta-policy, theta + offset and the adapted policy."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+from norml.cli import main
+from norml.evaluation import evaluate_run
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "family_table.py"
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("family_table", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys):
+    tiny = ["--iterations", "3", "--num-tasks", "2", "--rollouts-per-task", "3", "--eval-every", "0", "--quiet"]
+    for algo in ("norml", "maml-laf"):
+        out = tmp_path / "point-shaped" / algo
+        assert main(["train", "--env", "point-shaped", "--algo", algo, "--seeds", "0,1", "--out", str(out), *tiny]) == 0
+    table = _module()
+    assert table.main([str(tmp_path), "--families", "point-shaped", "--json", str(tmp_path / "rows.json")]) == 0
+    rows = json.loads((tmp_path / "rows.json").read_text())
+    assert [(r["algo"], r["seed"]) for r in rows] == [("maml-laf", 0), ("maml-laf", 1), ("norml", 0), ("norml", 1)]
+    # the same numbers as norml eval with K = E = rollouts_per_task
+    run = tmp_path / "point-shaped" / "norml" / "seed_1"
+    (result,) = evaluate_run(run, adapt_rollouts=(3,), score_episodes=3)["results"]
+    assert (rows[3]["pre"], rows[3]["post"], rows[3]["offset_only"]) == (
+        result["pre_return"],
+        result["post_return"],
+        result["offset_return"],
+    )
+    assert rows[0]["offset_only"] is None  # no offset without one
+    printed = capsys.readouterr().out
+    assert "| point-shaped | norml | 1 | 3 |" in printed
+    assert "point-shaped norml, 2 seeds: post - pre" in printed and "post - offset only" in printed
+    assert "point-shaped maml-laf, 2 seeds: post - pre" in printed
