@@ -1,26 +1,15 @@
 """scripts/collect_results.py: results/ keeps what the figures, the claims and a resume need."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from norml.cli import main
 from norml.experiments import run_experiment
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "collect_results.py"
-
-
-def _collect_module():
-    spec = importlib.util.spec_from_file_location("collect_results", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.mark.slow
-def test_collected_results_redraw_check_claims_and_resume(tmp_path):
+def test_collected_results_redraw_check_claims_and_resume(tmp_path, script_module):
     run_experiment(
         "fig4",
         tmp_path / "fig4",
@@ -28,7 +17,7 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path):
         log=lambda m: None,
         overrides={"checkpoint_every": 2, "keep_checkpoints": 2},
     )
-    collect = _collect_module()
+    collect = script_module("collect_results")
     assert collect.main([str(tmp_path / "fig4"), "--into", str(tmp_path / "results"), "--commit", "abc123"]) == 0
     out = tmp_path / "results" / "fig4"
     run = out / "norml" / "seed_0"
@@ -74,10 +63,13 @@ def _fake_run(root, keep):
         (3, "all", ["latest", "step_000001", "step_000002"]),
     ],
 )
-def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected):
+def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, script_module):
     _fake_run(tmp_path, keep)
     assert (
-        _collect_module().main([str(tmp_path / "exp"), "--into", str(tmp_path / "results"), "--checkpoints", mode]) == 0
+        script_module("collect_results").main(
+            [str(tmp_path / "exp"), "--into", str(tmp_path / "results"), "--checkpoints", mode]
+        )
+        == 0
     )
     copied = tmp_path / "results" / "exp" / "norml" / "seed_0"
     assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == expected

@@ -1,28 +1,17 @@
 """scripts/family_table.py: per-seed held-out returns of the meta-policy, theta + offset and the adapted policy."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 from norml.cli import main
 from norml.evaluation import evaluate_run
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "family_table.py"
 
-
-def _module():
-    spec = importlib.util.spec_from_file_location("family_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys):
+def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys, script_module):
     tiny = ["--iterations", "3", "--num-tasks", "2", "--rollouts-per-task", "3", "--eval-every", "0", "--quiet"]
     for algo in ("norml", "maml-laf"):
         out = tmp_path / "point-shaped" / algo
         assert main(["train", "--env", "point-shaped", "--algo", algo, "--seeds", "0,1", "--out", str(out), *tiny]) == 0
-    table = _module()
+    table = script_module("family_table")
     assert table.main([str(tmp_path), "--families", "point-shaped", "--json", str(tmp_path / "rows.json")]) == 0
     rows = json.loads((tmp_path / "rows.json").read_text())
     assert [(r["algo"], r["seed"]) for r in rows] == [("maml-laf", 0), ("maml-laf", 1), ("norml", 0), ("norml", 1)]
