@@ -76,14 +76,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("norml", "maml"),
             (0,),
         ),
-        # beyond the paper: NoRML on Gymnasium's v5 robots with their presets (norml.presets),
+        # beyond the paper: NoRML and DR on Gymnasium's v5 robots with their presets (norml.presets),
         # 100 iterations; `norml eval` on each seed splits post - pre into offset and inner step
         *(
             Experiment(
                 family,
-                f"beyond the paper: NoRML on {family}, 100 iterations",
+                f"beyond the paper: NoRML and DR on {family}, 100 iterations",
                 family,
-                ("norml",),
+                ("norml", "dr"),
                 (0, 1, 2),
                 {"iterations": 100},
             )
