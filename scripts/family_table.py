@@ -9,6 +9,12 @@ the meta-policy (pre), theta + offset without the inner step (offset only, algor
 an offset) and the adapted policy (post). Prints one markdown row per seed (the means over the
 held-out tasks x episodes, the training's iterations and wall-clock) and, per family, the mean
 over seeds of post - pre and post - offset with each seed's value. `--json` writes the rows.
+
+For an offset it also compares the offset with the meta-policy's own displacement from its
+initial parameters, theta - theta_0: the cosine and the norm ratio. The offset's outer
+gradient is theta's without the second-order path through the inner step, and Adam's steps do
+not depend on a gradient's scale, so where alpha * (that path) is small the two move alike:
+offset ~ theta - theta_0, and theta + offset ~ theta_0 + 2 (theta - theta_0).
 """
 
 from __future__ import annotations
@@ -18,8 +24,28 @@ import json
 import statistics
 from pathlib import Path
 
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+
 from norml.evaluation import evaluate_run
+from norml.learner import MetaLearner
 from norml.presets import LOCOMOTION_FAMILIES
+from norml.training import checkpoint
+from norml.training.programs import init_states
+
+
+def offset_against_drift(run: Path) -> tuple[float, float] | None:
+    """(cosine, norm ratio) of the final offset against theta - theta_0, or None without an offset."""
+    state, config = checkpoint.load(checkpoint.latest_dir(run))
+    if "offset" not in state.params:
+        return None
+    start = init_states(MetaLearner.from_config(config), [config.seed])
+    theta_0 = jax.tree_util.tree_map(lambda a: a[0], start.params["policy"])
+    drift = jax.flatten_util.ravel_pytree(jax.tree_util.tree_map(jnp.subtract, state.params["policy"], theta_0))[0]
+    offset = jax.flatten_util.ravel_pytree(state.params["offset"])[0]
+    norms = jnp.linalg.norm(offset) * jnp.linalg.norm(drift)
+    return float(offset @ drift / norms), float(jnp.linalg.norm(offset) / jnp.linalg.norm(drift))
 
 
 def seed_row(run: Path) -> dict:
@@ -28,6 +54,7 @@ def seed_row(run: Path) -> dict:
     report = evaluate_run(run, adapt_rollouts=(k,), score_episodes=k)
     (result,) = report["results"]
     last = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    drift = offset_against_drift(run)
     return {
         "family": config["env"],
         "algo": config["algo"],
@@ -39,6 +66,8 @@ def seed_row(run: Path) -> dict:
         "pre": result["pre_return"],
         "offset_only": result.get("offset_return"),
         "post": result["post_return"],
+        "offset_drift_cosine": None if drift is None else drift[0],
+        "offset_drift_ratio": None if drift is None else drift[1],
     }
 
 
@@ -57,12 +86,19 @@ def main(argv: list[str] | None = None) -> int:
         for run in sorted((args.results / family).glob("*/seed_*")):
             if (run / "checkpoints" / "latest").is_file():
                 rows.append(seed_row(run))
-    print("| family | algo | seed | iterations | wall-clock | pre | theta + offset | post |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| family | algo | seed | iterations | wall-clock | pre | theta + offset | post | offset vs theta - theta_0 |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        drift = (
+            "-"
+            if r["offset_drift_cosine"] is None
+            else (f"cos {r['offset_drift_cosine']:.3f}, x{r['offset_drift_ratio']:.2f}")
+        )
         print(
             f"| {r['family']} | {r['algo']} | {r['seed']} | {r['iteration']} | {r['wall_time_s'] / 60:.1f} min "
-            f"| {_fmt(r['pre'])} | {_fmt(r['offset_only'])} | {_fmt(r['post'])} |"
+            f"| {_fmt(r['pre'])} | {_fmt(r['offset_only'])} | {_fmt(r['post'])} | {drift} |"
         )
     print()
     for family in dict.fromkeys(r["family"] for r in rows):

@@ -23,8 +23,28 @@ def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys
         result["post_return"],
         result["offset_return"],
     )
-    assert rows[0]["offset_only"] is None  # no offset without one
+    assert rows[0]["offset_only"] is None and rows[0]["offset_drift_cosine"] is None  # no offset without one
+    assert -1.0 <= rows[3]["offset_drift_cosine"] <= 1.0 and rows[3]["offset_drift_ratio"] > 0
     printed = capsys.readouterr().out
     assert "| point-shaped | norml | 1 | 3 |" in printed
     assert "point-shaped norml, 2 seeds: post - pre" in printed and "post - offset only" in printed
     assert "point-shaped maml-laf, 2 seeds: post - pre" in printed
+
+
+def test_with_alpha_zero_the_offset_is_the_meta_policys_displacement(tmp_path, script_module):
+    # alpha = 0: the offset's outer gradient is theta's, and Adam from zero moments moves both
+    # alike, so offset = theta - theta_0 up to float rounding (cosine 1, norm ratio 1)
+    out = tmp_path / "point-shaped" / "maml-offset"
+    fields = ["--iterations", "5", "--num-tasks", "2", "--rollouts-per-task", "3", "--eval-every", "0", "--quiet"]
+    alpha = ["--inner-lr-init", "0", "--inner-lr-type", "fixed"]
+    assert main(["train", "--env", "point-shaped", "--algo", "maml-offset", "--out", str(out), *fields, *alpha]) == 0
+    cosine, ratio = script_module("family_table").offset_against_drift(out)
+    assert abs(cosine - 1.0) < 1e-5 and abs(ratio - 1.0) < 1e-5
+    # with a real inner step (alpha = 0.3, second-order path) they part
+    stepped = tmp_path / "point-shaped" / "stepped"
+    alpha = ["--inner-lr-init", "0.3", "--inner-lr-type", "fixed"]
+    assert (
+        main(["train", "--env", "point-shaped", "--algo", "maml-offset", "--out", str(stepped), *fields, *alpha]) == 0
+    )
+    cosine, ratio = script_module("family_table").offset_against_drift(stepped)
+    assert cosine < 0.999 or abs(ratio - 1.0) > 1e-3

@@ -43,7 +43,8 @@ def overview() -> str:
     algos = "\n".join(f"  {a.name:<12} {a.paper_name:<18} {a.summary}" for a in ALGORITHMS.values())
     return (
         f"environments:\n  {', '.join(env_names())}\n\nalgorithms:\n{algos}\n\n"
-        f"presets (env/algo, the reference's hyperparameters):\n  {', '.join(preset_names())}"
+        f"presets (env/algo: the reference's hyperparameters on the paper's envs, ours on the MuJoCo families):\n"
+        f"  {', '.join(preset_names())}"
     )
 
 
