@@ -84,14 +84,18 @@ ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"dr": _DR}
 # Gymnasium's v5 robots under swapped actuators or a biased sensor (norml.envs.locomotion). Ours,
 # not the paper's: episodes of 200 steps instead of Gymnasium's 1000 (a fifth of the simulation
 # per iteration, which 2 CPU cores need for a run within minutes), else each algorithm's defaults
-# (alpha 0.1 fixed, beta 1e-3, log-std 0, 2x50 tanh policy, 2x50 ReLU A_psi). Nothing was tuned:
-# these were checked on seed 100 only (hopper-swap and hopper-sensor, 150 iterations) before the
-# reported runs, `norml experiment FAMILY` (seeds 0-2, 100 iterations; README "The MuJoCo families").
+# (alpha 0.1 fixed, beta 1e-3, log-std 0, 2x50 tanh policy, 2x50 ReLU A_psi). Checked on seed 100
+# only (hopper-swap and hopper-sensor, 150 iterations) before the reported runs, `norml experiment
+# FAMILY` (seeds 0-2, 100 iterations; README "The MuJoCo families"). The ant alone starts at
+# log-std -1: with std 1 its 8 actuators' control cost (0.5 |a|^2 a step) outweighs the healthy
+# reward, and NoRML's returns stayed negative (seed 0: pre -54, post -46 at iteration 100); at
+# log-std -1 they are positive from the start (seed 100: pre 86, post 102 at iteration 40).
 LOCOMOTION_FAMILIES = ("ant-swap", "hopper-swap", "walker-swap", "hopper-sensor", "walker-sensor")
 _LOCOMOTION = dict(horizon=200)
+_FAMILY_FIELDS = {"ant-swap": dict(log_std_init=-1.0)}
 PRESETS.update(
     {
-        (family, algo): {**ALGORITHM_DEFAULTS.get(algo, {}), **_LOCOMOTION}
+        (family, algo): {**ALGORITHM_DEFAULTS.get(algo, {}), **_LOCOMOTION, **_FAMILY_FIELDS.get(family, {})}
         for family in LOCOMOTION_FAMILIES
         for algo in ALGORITHM_NAMES
     }
