@@ -52,7 +52,9 @@ def evaluate_run(
     e = score_episodes or config.rollouts_per_task
 
     def evaluator(k: int):
-        return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic, True))
+        return jax.jit(
+            lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic, offset_only=True)
+        )
 
     rows = []
     for k in adapt_rollouts:
