@@ -225,14 +225,15 @@ def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
 
 @pytest.mark.parametrize("algo", ["norml", "maml-offset"])
 def test_offset_only_evaluation_is_the_adaptation_without_its_step(algo, tiny_learner):
-    # with alpha = 0 the adapted policy is theta + offset exactly, and the offset-only
-    # episodes share the post-adaptation noise: the returns must be equal, not just close
+    # with alpha = 0 the adapted policy is theta + offset, and the offset-only episodes share
+    # the post-adaptation noise: the returns agree to rounding (XLA may fuse the two programs'
+    # arithmetic differently: at the lowest versions they differ in the last bit, 1e-7 relative)
     learner = tiny_learner(algo, inner_lr_init=0.0, inner_lr_type="fixed")
     params, _, _, _ = sampled_problem(learner)
     tasks = learner.env.heldout_tasks(3)
     out = jax.jit(lambda p, k: learner.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
     assert out["offset_returns"].shape == out["post_returns"].shape == (3, learner.config.rollouts_per_task)
-    np.testing.assert_array_equal(out["offset_returns"], out["post_returns"])
+    np.testing.assert_allclose(out["offset_returns"], out["post_returns"], rtol=1e-6, atol=0)
     # with a step, the adapted policies differ per task and so do their returns
     stepped = tiny_learner(algo, inner_lr_init=0.3, inner_lr_type="fixed")
     out = jax.jit(lambda p, k: stepped.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
