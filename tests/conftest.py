@@ -1,12 +1,25 @@
+import atexit
 import os
+import shutil
 import sys
+import tempfile
 
 import pytest
 
+from norml import compilation_cache  # imports no JAX
+
 # Tests run on the CPU with XLA's default single-device setup, whatever the machine has.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# and compile afresh: the tests that run `norml` in-process must not read or fill the user's cache
-os.environ.setdefault("NORML_COMPILATION_CACHE", "off")
+# They compile into a persistent cache of this test session's own, never the user's: a program
+# that many tests build (each test compiles afresh, see _fresh_programs) or that many `norml`
+# subprocesses build compiles once and loads after. JAX reads JAX_COMPILATION_CACHE_DIR in this
+# process and every subprocess, the `norml` command NORML_CACHE_DIR. NORML_COMPILATION_CACHE=off
+# compiles everything afresh.
+os.environ.setdefault(compilation_cache.SWITCH, "on")
+os.environ[compilation_cache.DIRECTORY] = tempfile.mkdtemp(prefix="norml-tests-jax-cache-")
+atexit.register(shutil.rmtree, os.environ[compilation_cache.DIRECTORY], ignore_errors=True)
+if compilation_cache.cache_dir() is not None:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(compilation_cache.cache_dir())
 
 
 @pytest.fixture(scope="session")

@@ -39,7 +39,9 @@ def free_port() -> int:
 
 
 def environment(x64: bool) -> dict:
+    # every process compiles afresh: what is tested is the processes' agreement, not a shared cache
     env = {**os.environ, "NORML_COMPILATION_CACHE": "off"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     env.pop("XLA_FLAGS", None)
     if x64:
         env["JAX_ENABLE_X64"] = "1"

@@ -22,7 +22,7 @@ ENV = "examples.custom_env:glider-flipped"
 
 def run(*args: str, timeout: float = 900) -> str:
     """Run `python ARGS...` from the repo root; assert it succeeds; return its stdout."""
-    env = dict(os.environ, NORML_COMPILATION_CACHE="off", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
     proc = subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f"{args} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}"

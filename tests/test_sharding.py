@@ -23,7 +23,7 @@ CHECK = Path(__file__).with_name("sharding_check.py")
 
 
 def run_check(cases: list[str], x64: bool) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "NORML_COMPILATION_CACHE": "off"}
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     if x64:
         env["JAX_ENABLE_X64"] = "1"
     else:

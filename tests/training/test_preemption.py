@@ -54,6 +54,18 @@ def _signal_after(iteration, *signums):
     return on_chunk
 
 
+@pytest.fixture
+def sigint_handler():
+    """sigint_handler(HANDLER): SIGINT's disposition for one test, the one before restored after.
+
+    A shell without job control starts background jobs (`pytest ... &`) with SIGINT ignored,
+    which training keeps ignored; the Ctrl-C tests install Python's own handler themselves.
+    """
+    before = signal.getsignal(signal.SIGINT)
+    yield lambda handler: signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGINT, before)
+
+
 @pytest.fixture(scope="module")
 def reference(small_config):
     return train(small_config(SMALL))
@@ -77,7 +89,8 @@ def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterr
     _assert_same_params(resumed.state.params, reference.state.params)
 
 
-def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(tmp_path, small_config):
+def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(tmp_path, small_config, sigint_handler):
+    sigint_handler(signal.default_int_handler)
     config = small_config(SMALL, iterations=10)
     whole = train_seeds(config, [0, 1], tmp_path / "whole")
     out = tmp_path / "run"
@@ -92,14 +105,22 @@ def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(
         _assert_same_params(a.state.params, b.state.params)
 
 
-def test_a_second_signal_aborts_without_the_stop_checkpoint(tmp_path, small_config):
+def test_a_second_signal_aborts_without_the_stop_checkpoint(tmp_path, small_config, sigint_handler):
     out = tmp_path / "run"
+    sigint_handler(signal.default_int_handler)
     before = signal.getsignal(signal.SIGINT)
-    assert before is signal.default_int_handler
     with pytest.raises(KeyboardInterrupt):  # Ctrl-C's own handler is back after the first one
         train(small_config(SMALL), out, on_chunk=_signal_after(3, signal.SIGINT, signal.SIGINT))
     assert checkpoint.available(out) == []
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path, small_config, sigint_handler):
+    # as under `nohup norml train ... &`: Ctrl-C at the terminal must not reach the training
+    sigint_handler(signal.SIG_IGN)
+    result = train(small_config(SMALL, iterations=6), tmp_path / "run", on_chunk=_signal_after(3, signal.SIGINT))
+    assert len(result.metrics) == 6 and checkpoint.available(tmp_path / "run") == [6]
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_a_signal_in_the_last_chunk_ends_the_run_normally(tmp_path, small_config):
