@@ -170,17 +170,29 @@ def _file_lock(path: Path):
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def _ask(study, spec: SweepSpec, optuna, distributions):
-    """A new trial, or None once the study holds `spec.trials` trials."""
+def _ask(study, spec: SweepSpec, optuna, distributions, db: Reconnecting):
+    """A new trial with its parameters, or None once the study holds `spec.trials` trials.
+
+    Each storage call is retried on its own (`db`), never the whole ask: an outage between the
+    call creating the trial and those writing its parameters then finishes that trial rather than
+    leaving it RUNNING without parameters and asking for another.
+    """
     with _file_lock(Path(spec.out_dir) / ".ask.lock"):
-        if sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False)) >= spec.trials:
+        if db(_counted_trials, study, optuna) >= spec.trials:
             return None
-        trial = study.ask(distributions)
-    if trial.number >= spec.trials + _uncounted(study, optuna):  # another machine got there first
-        trial.set_user_attr("surplus", True)
-        study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+        trial = db(study.ask)  # the trial, RUNNING, no parameters yet
+    if trial.number >= spec.trials + db(_uncounted, study, optuna):  # another machine got there first
+        db(trial.set_user_attr, "surplus", True)
+        db(study.tell, trial, state=optuna.trial.TrialState.PRUNED, skip_if_finished=True)
         return None
+    for name, distribution in distributions.items():
+        # a retried suggestion whose first write did reach the server overwrites that value
+        db(trial.suggest_float, name, distribution.low, distribution.high, log=distribution.log)
     return trial
+
+
+def _counted_trials(study, optuna) -> int:
+    return sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False))
 
 
 def _uncounted(study, optuna) -> int:
@@ -226,7 +238,7 @@ def worker_main(spec: SweepSpec, worker: int) -> int:
     )
     distributions = _distributions(optuna, {r.name: r for r in spec.space})
     while True:
-        trial = db(_ask, study, spec, optuna, distributions)
+        trial = _ask(study, spec, optuna, distributions, db)
         if trial is None:
             return 0
         try:

@@ -225,9 +225,9 @@ def test_sweep_survives_a_server_restart(own_server, tmp_path):
     with open(out, "w") as stdout, open(err, "w") as stderr:
         sweep = subprocess.Popen(cmd, stdout=stdout, stderr=stderr, text=True)
     try:
-        # both workers training their first trial (compiling: seconds), so the outage meets
-        # trainings; an outage that cut the call creating a trial could leave it RUNNING (Optuna
-        # creates it before the reply is lost), which later trials, fast on shared programs, make likely
+        # both workers with a trial (training it, or still writing its parameters: a trial loads
+        # its programs from the compilation cache in a fraction of a second), so the outage meets
+        # trainings and, often, a trial being made (test_sweep.py tests that case on its own)
         _wait_for("two running trials", lambda: _trial_states(own_server.url).count("RUNNING") == 2, sweep)
         own_server.stop()
         # down until a worker has met the outage (a trial ending: its result cannot be told)
