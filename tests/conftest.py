@@ -18,8 +18,9 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault(compilation_cache.SWITCH, "on")
 os.environ[compilation_cache.DIRECTORY] = tempfile.mkdtemp(prefix="norml-tests-jax-cache-")
 atexit.register(shutil.rmtree, os.environ[compilation_cache.DIRECTORY], ignore_errors=True)
-if compilation_cache.cache_dir() is not None:
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(compilation_cache.cache_dir())
+_session_cache = compilation_cache.cache_dir()  # None: NORML_COMPILATION_CACHE=off
+if _session_cache is not None:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_session_cache)
 
 
 @pytest.fixture(scope="session")

@@ -23,7 +23,7 @@ from norml.sweep.workers import (
     STORAGE_RETRY_SECONDS,
     Reconnecting,
     SweepSpec,
-    _counted,
+    _counted_trials,
     _worker_entry,
     mask_url,
     open_storage,
@@ -250,7 +250,7 @@ def run_study(
         )
         + "\n",
     )
-    done = sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False))
+    done = _counted_trials(study, optuna)
     workers = min(workers, max(trials - done, 0))
     if not quiet:
         print(

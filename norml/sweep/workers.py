@@ -192,6 +192,7 @@ def _ask(study, spec: SweepSpec, optuna, distributions, db: Reconnecting):
 
 
 def _counted_trials(study, optuna) -> int:
+    """The trials toward `--trials`: all but those a Ctrl-C interrupted."""
     return sum(_counted(t, optuna) for t in study.get_trials(deepcopy=False))
 
 
