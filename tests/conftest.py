@@ -8,6 +8,8 @@ import pytest
 
 from norml import compilation_cache  # imports no JAX
 
+_SESSION_CACHE_OWNER = "NORML_TEST_SESSION_CACHE"
+
 # Tests run on the CPU with XLA's default single-device setup, whatever the machine has.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # They compile into a persistent cache of this test session's own, never the user's: a program
@@ -15,9 +17,13 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # subprocesses build compiles once and loads after. JAX reads JAX_COMPILATION_CACHE_DIR in this
 # process and every subprocess, the `norml` command NORML_CACHE_DIR. NORML_COMPILATION_CACHE=off
 # compiles everything afresh.
+# Under pytest-xdist (`-n 2`) the controller makes the directory and its workers, which inherit
+# its environment, share it.
 os.environ.setdefault(compilation_cache.SWITCH, "on")
-os.environ[compilation_cache.DIRECTORY] = tempfile.mkdtemp(prefix="norml-tests-jax-cache-")
-atexit.register(shutil.rmtree, os.environ[compilation_cache.DIRECTORY], ignore_errors=True)
+if _SESSION_CACHE_OWNER not in os.environ:
+    os.environ[_SESSION_CACHE_OWNER] = tempfile.mkdtemp(prefix="norml-tests-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ[_SESSION_CACHE_OWNER], ignore_errors=True)
+os.environ[compilation_cache.DIRECTORY] = os.environ[_SESSION_CACHE_OWNER]
 _session_cache = compilation_cache.cache_dir()  # None: NORML_COMPILATION_CACHE=off
 if _session_cache is not None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_session_cache)
