@@ -60,3 +60,15 @@ def test_the_type_checker_sees_the_public_api(tmp_path):
     assert "-> norml.envs.base.Env" in out, out
     assert 'Incompatible types in assignment (expression has type "Agent | AdaptedPolicy"' in out, out
     assert status == 1 and "has no attribute" not in out, out
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    root = Path(__file__).resolve().parents[1]
+    blocks = (root / "README.md").read_text().split("```\n")
+    commands = [b.strip() for b in blocks[1::2][:2]]  # the README opens with the main job, then the tests
+    assert commands[0].startswith("python3 -m venv .venv") and "norml train" in commands[0]
+    assert commands[1].startswith("python3 -m venv .venv") and "pytest" in commands[1]
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    assert commands[1] in ci, "the README's test command must be a line of .ci/run"
+    # pytest exits 5 when it collects no test, and set -e makes that fail the run
+    assert "set -euo pipefail" in ci
