@@ -12,6 +12,7 @@ import math
 import re
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -175,12 +176,13 @@ def _ask(study, spec: SweepSpec, optuna, distributions, db: Reconnecting):
 
     Each storage call is retried on its own (`db`), never the whole ask: an outage between the
     call creating the trial and those writing its parameters then finishes that trial rather than
-    leaving it RUNNING without parameters and asking for another.
+    leaving it RUNNING without parameters and asking for another. The creation itself is made
+    idempotent by a token (`_create_trial`).
     """
     with _file_lock(Path(spec.out_dir) / ".ask.lock"):
         if db(_counted_trials, study, optuna) >= spec.trials:
             return None
-        trial = db(study.ask)  # the trial, RUNNING, no parameters yet
+        trial = db(_create_trial, study, optuna, uuid.uuid4().hex)  # RUNNING, no parameters yet
     if trial.number >= spec.trials + db(_uncounted, study, optuna):  # another machine got there first
         db(trial.set_user_attr, "surplus", True)
         db(study.tell, trial, state=optuna.trial.TrialState.PRUNED, skip_if_finished=True)
@@ -189,6 +191,30 @@ def _ask(study, spec: SweepSpec, optuna, distributions, db: Reconnecting):
         # a retried suggestion whose first write did reach the server overwrites that value
         db(trial.suggest_float, name, distribution.low, distribution.high, log=distribution.log)
     return trial
+
+
+ASK_TOKEN = "norml_ask_token"  # a system attribute: which ask created the trial
+
+
+def _create_trial(study, optuna, token: str):
+    """The RUNNING trial of this ask (`token`), created unless an earlier attempt's already was.
+
+    Study.ask's own creation cannot be retried: when an outage cuts the call after the server
+    committed the trial, a retry makes a second trial and leaves the first RUNNING for good. So
+    the trial is created from a template that carries `token`, and a retry first looks for it.
+    The sampler sees the same trials as under Study.ask: Study.tell, which ended the worker's
+    previous trial, cleared the trial list it caches.
+    """
+    running = optuna.trial.TrialState.RUNNING
+
+    def made() -> list:
+        trials = study.get_trials(deepcopy=False, states=(running,))
+        return [t for t in trials if t.system_attrs.get(ASK_TOKEN) == token]
+
+    if not made():
+        study.add_trial(optuna.trial.create_trial(state=running, system_attrs={ASK_TOKEN: token}))
+    (frozen,) = made()
+    return optuna.trial.Trial(study, frozen._trial_id)  # Optuna exposes a trial's storage id no other way
 
 
 def _counted_trials(study, optuna) -> int:

@@ -242,10 +242,12 @@ def test_python_api_runs_a_study_and_returns_the_best_trial(tmp_path, capsys):
 
 
 @needs_optuna
-@pytest.mark.parametrize("reached_the_server", [False, True])
-def test_an_outage_while_a_trial_is_made_finishes_that_trial(reached_the_server, tmp_path, monkeypatch):
-    # the database goes away once while a trial's parameters are written: the call is retried and
-    # the study holds one trial with all its parameters, not a RUNNING one without them and another
+@pytest.mark.parametrize("reached_the_server", [False, True], ids=["lost-before-the-server", "reply-lost"])
+@pytest.mark.parametrize("call", ["create_new_trial", "set_trial_param"])
+def test_an_outage_while_a_trial_is_made_finishes_that_trial(call, reached_the_server, tmp_path, monkeypatch):
+    # the database goes away once while the trial is created or its parameters are written: the
+    # call is retried and the study holds one trial with all its parameters, not a RUNNING one
+    # without them and another
     from types import SimpleNamespace
 
     from sqlalchemy.exc import OperationalError
@@ -255,24 +257,25 @@ def test_an_outage_while_a_trial_is_made_finishes_that_trial(reached_the_server,
     from norml.sweep.workers import Reconnecting, _ask
 
     storage = optuna.storages.InMemoryStorage()
-    write = storage.set_trial_param
+    real = getattr(storage, call)
     failures = []
 
-    def flaky(trial_id, name, value, distribution):
-        if name == "log_std_init" and not failures:
-            failures.append(name)
-            if reached_the_server:  # the write is in, its reply lost
-                write(trial_id, name, value, distribution)
-            raise OperationalError("UPDATE trial_params", {}, Exception("server closed the connection unexpectedly"))
-        return write(trial_id, name, value, distribution)
+    def flaky(*args, **kwargs):
+        # the first creation, or the first write of log_std_init, loses the connection
+        if not failures and (call == "create_new_trial" or args[1] == "log_std_init"):
+            failures.append(call)
+            if reached_the_server:  # the call is in, its reply lost
+                real(*args, **kwargs)
+            raise OperationalError(call, {}, Exception("server closed the connection unexpectedly"))
+        return real(*args, **kwargs)
 
-    monkeypatch.setattr(storage, "set_trial_param", flaky)
-    monkeypatch.setattr("norml.sweep.workers.time.sleep", lambda seconds: None)
     study = optuna.create_study(storage=storage, sampler=make_sampler("random", 3, worker=0))
+    monkeypatch.setattr(storage, call, flaky)
+    monkeypatch.setattr("norml.sweep.workers.time.sleep", lambda seconds: None)
     distributions = _distributions(optuna, default_space(resolve_config("point-shaped", "norml")))
     spec = SimpleNamespace(out_dir=str(tmp_path), trials=6)
     trial = _ask(study, spec, optuna, distributions, Reconnecting("postgresql://norml@db/study", seconds=60))
-    assert failures == ["log_std_init"]
+    assert failures == [call]
     [stored] = study.get_trials()
     assert stored.number == trial.number == 0 and stored.state == optuna.trial.TrialState.RUNNING
     assert set(stored.params) == set(distributions) and stored.params == trial.params
