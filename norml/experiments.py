@@ -87,8 +87,8 @@ EXPERIMENTS: dict[str, Experiment] = {
                 (0, 1, 2),
                 {"iterations": 100},
             )
-            # presets.LOCOMOTION_FAMILIES, spelled out: importing presets here would load JAX
-            # for every `norml` command line (the experiments module stays light)
+            # presets.LOCOMOTION_FAMILIES, spelled out: importing presets here would load JAX for
+            # every `norml` command line (tests/test_experiments.py checks that the two agree)
             for family in ("hopper-swap", "hopper-sensor", "walker-swap", "walker-sensor", "ant-swap")
         ),
     )

@@ -11,6 +11,15 @@ def test_every_paper_figure_has_an_experiment():
     assert set(EXPERIMENTS["fig3a"].algos) == {"dr", "maml", "maml-offset", "maml-laf", "norml"}
 
 
+def test_every_locomotion_family_has_its_experiment():
+    # experiments.py spells the families out (it stays free of JAX); presets owns the list
+    from norml.presets import LOCOMOTION_FAMILIES
+
+    families = {name for name, e in EXPERIMENTS.items() if e.env in LOCOMOTION_FAMILIES}
+    assert families == set(LOCOMOTION_FAMILIES)
+    assert all(EXPERIMENTS[f].env == f and EXPERIMENTS[f].algos == ("norml", "dr") for f in families)
+
+
 def test_experiment_trains_resumes_and_draws(tmp_path):
     logs = []
     run_experiment("fig4", tmp_path / "e", iterations=4, log=logs.append)
