@@ -17,7 +17,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # subprocesses build compiles once and loads after. JAX reads JAX_COMPILATION_CACHE_DIR in this
 # process and every subprocess, the `norml` command NORML_CACHE_DIR. NORML_COMPILATION_CACHE=off
 # compiles everything afresh.
-# Under pytest-xdist (`-n 2`) the controller makes the directory and its workers, which inherit
+# Under pytest-xdist (`-n auto`) the controller makes the directory and its workers, which inherit
 # its environment, share it.
 os.environ.setdefault(compilation_cache.SWITCH, "on")
 if _SESSION_CACHE_OWNER not in os.environ:
