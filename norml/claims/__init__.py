@@ -13,6 +13,9 @@ Decision rules (fixed before looking at the results):
   threshold (a seed that never reaches it counts as after the last evaluation).
 - "solves" / "cannot solve": the fraction of seeds whose final held-out return reaches the env's
   solve threshold (norml.seed_summary.SOLVE_THRESHOLDS).
+- The cheetah's pitch (Fig. 6b, one seed): DR's pitch standard deviation above fine-tuned NoRML's,
+  and DR's mean return within 10 % of NoRML's (the paper's "similar return").
+- Rollouts needed (Fig. 7): the fewest K whose post-adaptation return is within 90 % of the best K.
 
 Layout: norml/claims/measure.py reads the results and measures (`Results`, `finals`, `compare`,
 ...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the README table.

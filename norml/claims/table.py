@@ -137,21 +137,24 @@ def _offset_trajectories(results):
 
 
 def _pitch(results):
-    """Fig. 6b: DR reaches a similar return with a wider pitch distribution than fine-tuned NoRML."""
+    """Fig. 6b: DR reaches a similar return (within 10 %) with a wider pitch distribution (a larger
+    standard deviation of the pitch over the evaluation's steps) than fine-tuned NoRML."""
     data = results.figure("fig6b", "pitch_halfcheetah-motor")
     runs = (data or {}).get("algorithms", {})
     if not {"norml", "dr"} <= set(runs):
         return "", NOT_RUN
     n, d = runs["norml"], runs["dr"]
+    similar = abs(d["mean_return"] - n["mean_return"]) <= 0.1 * abs(n["mean_return"])  # "a similar return"
     text = (
         f"pitch std NoRML {n['std']:.3f} vs DR {d['std']:.3f} rad; return {n['mean_return']:.0f} vs "
-        f"{d['mean_return']:.0f} (iteration {n['iteration']} / {d['iteration']}, seed {n['seed']})"
+        f"{d['mean_return']:.0f}, {'within' if similar else 'not within'} 10 % "
+        f"(iteration {n['iteration']} / {d['iteration']}, seed {n['seed']})"
     )
-    return text, HOLDS if n["std"] < d["std"] else FAILS
+    return text, HOLDS if n["std"] < d["std"] and similar else FAILS
 
 
 def _rollouts(results):
-    """Fig. 7: NoRML adapts from 1 rollout (>= 90 % of its 50-rollout return); MAML needs >= 5."""
+    """Fig. 7: NoRML adapts from 1 rollout (>= 90 % of its best K's return); MAML needs >= 5."""
     data = results.figure("fig7", "rollout_counts_halfcheetah-motor")
     algos = (data or {}).get("algorithms", {})
     if not {"norml", "maml"} <= set(algos):

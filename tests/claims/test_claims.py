@@ -132,6 +132,10 @@ def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
     assert speed.status == HOLDS and "1 vs 1 seed(s): final 2000 vs 70" in speed.result
     assert v["NoRML adapts from one rollout, MAML needs five or more"].status == HOLDS
     assert v["DR's cheetah gait pitches more than fine-tuned NoRML's"].status == HOLDS
+    pitch["algorithms"]["dr"]["mean_return"] = 1700  # wider, but not a similar return
+    (tmp_path / "fig6b" / "figures" / "pitch_halfcheetah-motor.json").write_text(json.dumps(pitch))
+    wide = verdicts(tmp_path)["DR's cheetah gait pitches more than fine-tuned NoRML's"]
+    assert wide.status == FAILS and "not within 10 %" in wide.result
     rollouts["algorithms"]["maml"]["post_mean"] = [95, 96, 97, 98, 99, 100]  # MAML adapts from one rollout too
     (figures / "rollout_counts_halfcheetah-motor.json").write_text(json.dumps(rollouts))
     assert verdicts(tmp_path)["NoRML adapts from one rollout, MAML needs five or more"].status == FAILS
