@@ -2,7 +2,8 @@
 
 usage: python scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA] [--checkpoints auto|all|latest]
 
-SRC is an experiment folder (`norml experiment NAME --out SRC`); it lands in results/<basename>.
+SRC is an experiment folder (`norml experiment NAME --out SRC`); it lands in results/<basename>,
+runs behind symlinked folders as real copies.
 Per run directory: config.json, metrics.jsonl and the latest checkpoint (`--checkpoints auto`,
 the default, copies every checkpoint of a run that kept them all, keep_checkpoints = 0: the
 advantage figures draw A_psi at each; `all` / `latest` force either). Per experiment:
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -49,9 +51,24 @@ def copy_run(run: Path, dest: Path, checkpoints_mode: str) -> None:
     shutil.copy2(latest, out / "latest")
 
 
+def find_runs(src: Path) -> list[Path]:
+    """The run directories under `src` (config.json and metrics.jsonl), through symlinked folders
+    too: fig7's `norml` is a link to fig6b's run, and results/ gets a real copy of it."""
+    runs, seen = [], set()
+    for root, dirs, files in os.walk(src, followlinks=True):
+        real = os.path.realpath(root)
+        if real in seen:  # a link back up the tree
+            dirs.clear()
+            continue
+        seen.add(real)
+        if "config.json" in files and "metrics.jsonl" in files:
+            runs.append(Path(root))
+    return sorted(runs)
+
+
 def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "auto") -> dict:
     dest = into / src.name
-    runs = sorted(p.parent for p in src.rglob("config.json") if (p.parent / "metrics.jsonl").is_file())
+    runs = find_runs(src)
     for run in runs:
         copy_run(run, dest / run.relative_to(src), checkpoints_mode)
     figures = src / "figures"

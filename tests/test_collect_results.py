@@ -74,3 +74,18 @@ def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, 
     copied = tmp_path / "results" / "exp" / "norml" / "seed_0"
     assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == expected
     assert not (copied / "tensorboard").exists()
+
+
+def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, script_module):
+    # fig7's norml is a link to fig6b's run: results/ must hold a real copy of it
+    run = _fake_run(tmp_path / "fig6b", keep=3)
+    exp = tmp_path / "fig7"
+    (exp / "norml").mkdir(parents=True)
+    (exp / "norml" / "seed_0").symlink_to(run, target_is_directory=True)
+    (exp / "norml" / "seed_0_loop").symlink_to(exp, target_is_directory=True)  # a link back up the tree
+    assert script_module("collect_results").main([str(exp), "--into", str(tmp_path / "results")]) == 0
+    copied = tmp_path / "results" / "fig7" / "norml" / "seed_0"
+    assert not copied.is_symlink() and (copied / "metrics.jsonl").read_text() == "{}\n"
+    assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == ["latest", "step_000002"]
+    provenance = json.loads((tmp_path / "results" / "fig7" / "PROVENANCE.json").read_text())
+    assert provenance["runs"] == ["norml/seed_0"]
