@@ -157,6 +157,7 @@ def run_experiment(
     seeds: tuple[int, ...] | None = None,
     shard: tuple[int, int] | None = None,
     devices: int | None = None,
+    rollout_counts: tuple[int, ...] | None = None,
 ) -> dict:
     """Train what experiment `name` needs (resuming what exists) and draw its figures.
 
@@ -164,11 +165,12 @@ def run_experiment(
     `shard=(I, N)` trains only `shard_units(units, I, N)` and draws nothing; every shard and the
     final pass must be given the same `seeds`, `iterations` and `overrides`. Each training runs
     over `devices` (see norml.parallel; None: all); in a multi-process run every process calls
-    this, process 0 alone logs, writes and draws.
+    this, process 0 alone logs, writes and draws. `rollout_counts` are the K of the
+    rollout-count figure (None: norml.figures.DEFAULT_ROLLOUT_COUNTS, the paper's).
     Returns {"experiment", "out", "figures", "shard", "units" (this pass's), "trained"}.
     """
     from norml import parallel
-    from norml.figures import make_figures
+    from norml.figures import DEFAULT_ROLLOUT_COUNTS, make_figures
     from norml.presets import resolve_config
     from norml.training.train import train_seeds
 
@@ -227,7 +229,8 @@ def run_experiment(
         )
         return result
     if writer:
-        result["figures"] = make_figures([out], out / "figures", log=log)
+        counts = rollout_counts or DEFAULT_ROLLOUT_COUNTS
+        result["figures"] = make_figures([out], out / "figures", rollout_counts=counts, log=log)
     return result
 
 

@@ -27,6 +27,9 @@ os.environ[compilation_cache.DIRECTORY] = os.environ[_SESSION_CACHE_OWNER]
 _session_cache = compilation_cache.cache_dir()  # None: NORML_COMPILATION_CACHE=off
 if _session_cache is not None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_session_cache)
+    # JAX skips programs that compile in under 1 s by default; the suite builds hundreds of those
+    # (env steps, small evaluations) again and again: cache them too (measured ~8 % on a subset)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 @pytest.fixture(scope="session")

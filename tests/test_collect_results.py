@@ -16,6 +16,7 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path, script_modul
         iterations=4,
         log=lambda m: None,
         overrides={"checkpoint_every": 2, "keep_checkpoints": 2},
+        rollout_counts=(1,),
     )
     collect = script_module("collect_results")
     assert collect.main([str(tmp_path / "fig4"), "--into", str(tmp_path / "results"), "--commit", "abc123"]) == 0

@@ -39,9 +39,9 @@ def free_port() -> int:
 
 
 def environment(x64: bool) -> dict:
-    # every process compiles afresh: what is tested is the processes' agreement, not a shared cache
-    env = {**os.environ, "NORML_COMPILATION_CACHE": "off"}
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    # the test session's compilation cache, as `norml train` uses its own: in a multi-process run
+    # JAX lets process 0 alone write it, and a resume or a later run loads what an earlier compiled
+    env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     if x64:
         env["JAX_ENABLE_X64"] = "1"

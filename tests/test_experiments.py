@@ -20,18 +20,31 @@ def test_every_locomotion_family_has_its_experiment():
     assert all(EXPERIMENTS[f].env == f and EXPERIMENTS[f].algos == ("norml", "dr") for f in families)
 
 
-def test_experiment_trains_resumes_and_draws(tmp_path):
-    logs = []
-    run_experiment("fig4", tmp_path / "e", iterations=4, log=logs.append)
-    assert any("norml: training" in line for line in logs)
+def test_experiment_trains_resumes_and_draws(tmp_path, capsys):
+    out = tmp_path / "e"
+    argv = ["experiment", "fig4", "--out", str(out), "--iterations", "4", "--rollout-counts", "1,3"]
+    assert main(argv) == 0
+    assert "norml: training" in capsys.readouterr().out
     for algo in ("norml", "maml-laf"):
-        config = json.loads((tmp_path / "e" / algo / "seed_0" / "config.json").read_text())["config"]
+        config = json.loads((out / algo / "seed_0" / "config.json").read_text())["config"]
         assert config["iterations"] == 4 and config["algo"] == algo
-    assert (tmp_path / "e" / "figures" / "trajectories_point-shaped.png").exists()
-    assert (tmp_path / "e" / "figures" / "report.md").exists()
-    logs.clear()
-    run_experiment("fig4", tmp_path / "e", iterations=4, log=logs.append)  # everything done: nothing retrains
+    assert (out / "figures" / "trajectories_point-shaped.png").exists()
+    assert (out / "figures" / "report.md").exists()
+    counts = json.loads((out / "figures" / "rollout_counts_point-shaped.json").read_text())
+    assert counts["rollout_counts"] == [1, 3]  # the flag's K, not the paper's six
+    logs = []
+    run_experiment("fig4", out, iterations=4, log=logs.append, rollout_counts=(2,))  # everything done
     assert any("norml: done" in line for line in logs) and not any("training" in line for line in logs)
+    counts = json.loads((out / "figures" / "rollout_counts_point-shaped.json").read_text())
+    assert counts["rollout_counts"] == [2]
+
+
+def test_bad_rollout_counts_stop_the_experiment_before_it_trains(tmp_path, capsys):
+    for text in ("0", "1,x"):
+        assert main(["experiment", "fig4", "--out", str(tmp_path / "e"), "--rollout-counts", text]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("norml: error: --rollout-counts") and err.count("\n") == 1, err
+    assert not (tmp_path / "e").exists()
 
 
 def test_unknown_experiment_is_one_line_exit_2(capsys):

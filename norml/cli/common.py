@@ -76,6 +76,21 @@ def parse_counts(text: str, flag: str) -> tuple[int, ...]:
     return counts
 
 
+def add_rollout_counts_arg(parser: argparse.ArgumentParser) -> None:
+    """--rollout-counts K,K,...: the adaptation rollouts of the rollout-count figure (Fig. 7)."""
+    parser.add_argument(
+        "--rollout-counts",
+        metavar="K,K,...",
+        help="adaptation rollouts of the rollout-count figure (default 1,2,5,10,25,50, the paper's Fig. 7); "
+        "each K compiles its own evaluation",
+    )
+
+
+def rollout_counts(args: argparse.Namespace) -> tuple[int, ...] | None:
+    """The parsed --rollout-counts, or None when it is not given (the figures' default)."""
+    return None if args.rollout_counts is None else parse_counts(args.rollout_counts, "--rollout-counts")
+
+
 def require_positive(flag: str, value: int) -> None:
     if value < 1:
         raise CliError(f"{flag} must be >= 1, got {value}")

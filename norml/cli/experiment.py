@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import re
 
-from norml.cli.common import CliError, add_parallel_args, parse_seeds, require_positive, start_parallel
+from norml.cli.common import (
+    CliError,
+    add_parallel_args,
+    add_rollout_counts_arg,
+    parse_seeds,
+    require_positive,
+    rollout_counts,
+    start_parallel,
+)
 
 
 def add_parsers(sub) -> None:
@@ -28,6 +36,7 @@ def add_parsers(sub) -> None:
         "(0..N-1, as $SLURM_ARRAY_TASK_ID with --array=0-(N-1)), and draw no figures; a later run "
         "without --shard on the same --out trains what is left and draws them",
     )
+    add_rollout_counts_arg(exp)
     add_parallel_args(exp)
     exp.set_defaults(func=run)
 
@@ -51,7 +60,10 @@ def run(args) -> int:
         require_positive("--iterations", args.iterations)
     seeds = tuple(parse_seeds(args.seeds)) if args.seeds else None
     shard = parse_shard(args.shard) if args.shard is not None else None
-    result = run_experiment(args.name, args.out, args.iterations, seeds=seeds, shard=shard, devices=devices)
+    counts = rollout_counts(args)
+    result = run_experiment(
+        args.name, args.out, args.iterations, seeds=seeds, shard=shard, devices=devices, rollout_counts=counts
+    )
     if shard is None:
         print(f"experiment {result['experiment']}: runs and figures in {result['out']} (figures/report.md)")
         return 0

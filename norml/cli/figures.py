@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from norml.cli.common import parse_counts
+from norml.cli.common import add_rollout_counts_arg, rollout_counts
 
 
 def add_parsers(sub) -> None:
@@ -23,20 +23,15 @@ def add_parsers(sub) -> None:
     )
     figures.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories or folders of runs")
     figures.add_argument("--out", required=True, metavar="FIGDIR", help="output folder (created if missing)")
-    figures.add_argument(
-        "--rollout-counts",
-        default="1,2,5,10,25,50",
-        metavar="K,K,...",
-        help="adaptation rollouts of the rollout-count figure (default 1,2,5,10,25,50)",
-    )
+    add_rollout_counts_arg(figures)
     figures.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the evaluation rollouts (default 0)")
     figures.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from norml.figures import make_figures
+    from norml.figures import DEFAULT_ROLLOUT_COUNTS, make_figures
 
-    counts = parse_counts(args.rollout_counts, "--rollout-counts")
+    counts = rollout_counts(args) or DEFAULT_ROLLOUT_COUNTS
     result = make_figures(args.run_dirs, args.out, counts, args.seed, log=print)
     print(
         f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} "

@@ -241,16 +241,27 @@ def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys, small_config):
     assert "metrics.jsonl line 2" in capsys.readouterr().err
 
 
+def test_the_default_rollout_counts_are_the_papers():
+    import inspect
+
+    from norml.experiments import run_experiment
+
+    paper = (1, 2, 5, 10, 25, 50)  # Fig. 7's K
+    assert inspect.signature(make_figures).parameters["rollout_counts"].default == paper
+    # the commands' default (None) is make_figures' default
+    assert inspect.signature(run_experiment).parameters["rollout_counts"].default is None
+
+
 @pytest.mark.slow
-def test_rollout_counts_norml_against_maml_at_the_paper_counts(runs, tmp_path, small_config):
+def test_rollout_counts_norml_against_maml(runs, tmp_path, small_config):
     train(small_config(SMALL, algo="maml"), tmp_path / "maml")
     out = tmp_path / "figs"
-    result = make_figures([runs / "norml", tmp_path / "maml"], out)
+    result = make_figures([runs / "norml", tmp_path / "maml"], out, rollout_counts=(1, 2))
     data = load(out, "rollout_counts_point-shaped")
-    assert data["rollout_counts"] == [1, 2, 5, 10, 25, 50]
+    assert data["rollout_counts"] == [1, 2]
     assert set(data["algorithms"]) == {"norml", "maml"}
     for d in data["algorithms"].values():
-        assert len(d["post_mean"]) == 6 and all(v is not None for v in d["post_mean"])
+        assert len(d["post_mean"]) == 2 and all(v is not None for v in d["post_mean"])
     assert (
         data["algorithms"]["maml"]["band"] == "none (one seed)" and data["algorithms"]["maml"]["post_band_low"] is None
     )
