@@ -81,7 +81,8 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
     seed_runs = [run_dir.seed_dir(shared / algo, 0) for algo in ALGOS]
     stamps = {p: (p / run_dir.METRICS).stat().st_mtime_ns for p in seed_runs}
 
-    assert main(["experiment", "fig4", "--out", str(shared), "--iterations", "2"]) == 0  # the final pass
+    final = ["experiment", "fig4", "--out", str(shared), "--iterations", "2", "--rollout-counts", "1"]
+    assert main(final) == 0  # the final pass
     out = capsys.readouterr().out
     assert "maml-laf: done" in out and "norml: done" in out
     assert "training" not in out and "resuming" not in out  # it trains nothing
@@ -89,7 +90,7 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
     assert (shared / "figures" / "trajectories_point-shaped.png").exists()
     assert (shared / "figures" / "report.md").exists()
 
-    alone = run_experiment("fig4", tmp_path / "alone", iterations=2, log=lambda line: None)
+    alone = run_experiment("fig4", tmp_path / "alone", iterations=2, log=lambda line: None, rollout_counts=(1,))
     assert sorted(alone["trained"]) == [("maml-laf", 0), ("norml", 0)]
     for algo in ALGOS:  # the same seeds and configs, one seed per program either way: bit for bit
         a, b = run_dir.seed_dir(shared / algo, 0), run_dir.seed_dir(tmp_path / "alone" / algo, 0)
@@ -99,7 +100,7 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
 
 def test_the_final_pass_trains_only_unfinished_seeds(tmp_path):
     out, logs = tmp_path / "e", []
-    common = dict(iterations=4, seeds=(0, 1), overrides={"checkpoint_every": 2}, log=logs.append)
+    common = dict(iterations=4, seeds=(0, 1), overrides={"checkpoint_every": 2}, log=logs.append, rollout_counts=(1,))
     # the units sorted: (maml-laf, 0), (maml-laf, 1), (norml, 0), (norml, 1); 4 shards, one each
     assert run_experiment("fig4", out, shard=(0, 4), **common)["trained"] == [("maml-laf", 0)]
     assert run_experiment("fig4", out, shard=(1, 4), **common)["trained"] == [("maml-laf", 1)]

@@ -99,7 +99,7 @@ def test_a_user_env_trains_evaluates_adapts_rolls_out_and_draws(toy_module, tmp_
     assert "takes a task of 1 value" in capsys.readouterr().err
 
     figures = tmp_path / "figures"
-    assert main(["figures", str(run), "--out", str(figures)]) == 0
+    assert main(["figures", str(run), "--out", str(figures), "--rollout-counts", "1,2"]) == 0
     drawn = {p.name for p in figures.iterdir()}
     assert any(name.startswith("learning_curves_toy-cart") for name in drawn)
     assert not any(name.startswith(("advantage", "trajectories", "pitch")) for name in drawn)
