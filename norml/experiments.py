@@ -96,7 +96,8 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 
 class ExperimentError(NormlError, ValueError):
-    """An unknown experiment name (the message lists the experiments), or a shard that does not exist."""
+    """An unknown experiment name (the message lists the experiments), a shard that does not exist,
+    or rollout counts below 1."""
 
 
 Unit = tuple[str, int]  # one training of an experiment: (algorithm, seed)
@@ -180,6 +181,9 @@ def run_experiment(
     if name not in EXPERIMENTS:
         raise ExperimentError(f"unknown experiment {name!r}; choose one of: {', '.join(EXPERIMENTS)}")
     exp = EXPERIMENTS[name]
+    if rollout_counts is not None and (not rollout_counts or min(rollout_counts) < 1):
+        # checked before hours of training, not when the figures are drawn
+        raise ExperimentError(f"rollout_counts must be integers >= 1, got {tuple(rollout_counts)}")
     out = Path(out_dir or Path("experiments") / name)
     seeds = tuple(seeds or exp.seeds)
     units = experiment_units(exp, seeds)
@@ -229,7 +233,7 @@ def run_experiment(
         )
         return result
     if writer:
-        counts = rollout_counts or DEFAULT_ROLLOUT_COUNTS
+        counts = DEFAULT_ROLLOUT_COUNTS if rollout_counts is None else tuple(rollout_counts)
         result["figures"] = make_figures([out], out / "figures", rollout_counts=counts, log=log)
     return result
 

@@ -2,8 +2,10 @@
 
 import json
 
+import pytest
+
 from norml.cli import main
-from norml.experiments import EXPERIMENTS, run_experiment
+from norml.experiments import EXPERIMENTS, ExperimentError, run_experiment
 
 
 def test_every_paper_figure_has_an_experiment():
@@ -44,6 +46,10 @@ def test_bad_rollout_counts_stop_the_experiment_before_it_trains(tmp_path, capsy
         assert main(["experiment", "fig4", "--out", str(tmp_path / "e"), "--rollout-counts", text]) == 2
         err = capsys.readouterr().err
         assert err.startswith("norml: error: --rollout-counts") and err.count("\n") == 1, err
+    assert not (tmp_path / "e").exists()
+    for counts in ((), (1, 0)):  # the library refuses them too, before anything trains
+        with pytest.raises(ExperimentError, match="rollout_counts must be integers >= 1"):
+            run_experiment("fig4", tmp_path / "e", rollout_counts=counts)
     assert not (tmp_path / "e").exists()
 
 
