@@ -171,7 +171,7 @@ def run_experiment(
     Returns {"experiment", "out", "figures", "shard", "units" (this pass's), "trained"}.
     """
     from norml import parallel
-    from norml.figures import DEFAULT_ROLLOUT_COUNTS, make_figures
+    from norml.figures import FiguresError, make_figures, rollout_counts_or_default
     from norml.presets import resolve_config
     from norml.training.train import train_seeds
 
@@ -181,9 +181,10 @@ def run_experiment(
     if name not in EXPERIMENTS:
         raise ExperimentError(f"unknown experiment {name!r}; choose one of: {', '.join(EXPERIMENTS)}")
     exp = EXPERIMENTS[name]
-    if rollout_counts is not None and (not rollout_counts or min(rollout_counts) < 1):
-        # checked before hours of training, not when the figures are drawn
-        raise ExperimentError(f"rollout_counts must be integers >= 1, got {tuple(rollout_counts)}")
+    try:  # checked before hours of training, not when the figures are drawn
+        counts = rollout_counts_or_default(rollout_counts)
+    except FiguresError as exc:
+        raise ExperimentError(str(exc)) from None
     out = Path(out_dir or Path("experiments") / name)
     seeds = tuple(seeds or exp.seeds)
     units = experiment_units(exp, seeds)
@@ -233,7 +234,6 @@ def run_experiment(
         )
         return result
     if writer:
-        counts = DEFAULT_ROLLOUT_COUNTS if rollout_counts is None else tuple(rollout_counts)
         result["figures"] = make_figures([out], out / "figures", rollout_counts=counts, log=log)
     return result
 

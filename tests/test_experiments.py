@@ -47,8 +47,8 @@ def test_bad_rollout_counts_stop_the_experiment_before_it_trains(tmp_path, capsy
         err = capsys.readouterr().err
         assert err.startswith("norml: error: --rollout-counts") and err.count("\n") == 1, err
     assert not (tmp_path / "e").exists()
-    for counts in ((), (1, 0)):  # the library refuses them too, before anything trains
-        with pytest.raises(ExperimentError, match="rollout_counts must be integers >= 1"):
+    for counts in ((), (1, 0), (2.5,)):  # the library refuses them too, before anything trains
+        with pytest.raises(ExperimentError, match="rollout counts must be integers >= 1"):
             run_experiment("fig4", tmp_path / "e", rollout_counts=counts)
     assert not (tmp_path / "e").exists()
 

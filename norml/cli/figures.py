@@ -29,10 +29,9 @@ def add_parsers(sub) -> None:
 
 
 def run(args) -> int:
-    from norml.figures import DEFAULT_ROLLOUT_COUNTS, make_figures
+    from norml.figures import make_figures
 
-    counts = rollout_counts(args) or DEFAULT_ROLLOUT_COUNTS
-    result = make_figures(args.run_dirs, args.out, counts, args.seed, log=print)
+    result = make_figures(args.run_dirs, args.out, rollout_counts(args), args.seed, log=print)
     print(
         f"{result['runs']} run(s): wrote {len(result['figures'])} figure(s) to {result['out']} "
         "(see report.md, summary.json)"

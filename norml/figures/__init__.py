@@ -32,7 +32,7 @@ SPECS, that make_figures walks).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from norml.figures.data import (
@@ -46,6 +46,7 @@ from norml.figures.data import (
     learning_curve_data,
     pitch_data,
     rollout_count_data,
+    rollout_counts_or_default,
     trajectory_data,
 )
 from norml.figures.plots import (
@@ -66,11 +67,15 @@ from norml.fsutil import write_text_atomic
 def make_figures(
     paths: list[str | Path],
     out: str | Path,
-    rollout_counts: tuple[int, ...] = DEFAULT_ROLLOUT_COUNTS,
+    rollout_counts: Sequence[int] | None = None,
     seed: int = 0,
     log: Callable[[str], None] | None = None,
 ) -> dict:
-    """Draw every figure the runs support into `out`; returns {"figures": {name: files}, "skipped": [...]}."""
+    """Draw every figure the runs support into `out`; returns {"figures": {name: files}, "skipped": [...]}.
+
+    `rollout_counts`: the K of the rollout-count figure (None: DEFAULT_ROLLOUT_COUNTS, the paper's).
+    """
+    counts = rollout_counts_or_default(rollout_counts)  # before any run is read
     log = log or (lambda message: None)
     runs = find_runs(paths)
     out = prepare_out(out)
@@ -86,7 +91,7 @@ def make_figures(
         for env, env_groups in groups.items():
             if not applies(spec, kinds[env]):
                 continue
-            job = Job(env, env_groups, learners, seed, tuple(rollout_counts))
+            job = Job(env, env_groups, learners, seed, counts)
             selection = spec.select(job)
             if selection is None:
                 continue
@@ -138,5 +143,6 @@ __all__ = [
     "paper_name",
     "pitch_data",
     "rollout_count_data",
+    "rollout_counts_or_default",
     "trajectory_data",
 ]

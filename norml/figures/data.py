@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Sequence
 from typing import Any
 
 import numpy as np
 
 from norml.config import TrainConfig
-from norml.figures.runs import Run, available_checkpoints, load_checkpoint, paper_name
+from norml.figures.runs import FiguresError, Run, available_checkpoints, load_checkpoint, paper_name
 from norml.statistics import bootstrap_band
 
 DEFAULT_ROLLOUT_COUNTS = (1, 2, 5, 10, 25, 50)
@@ -27,6 +27,20 @@ PANELS = ("meta", "meta_offset", "fine_tuned")
 TRAJECTORY_ALGOS = ("norml", "maml-laf")
 PITCH_ALGOS = ("norml", "dr")
 ROLLOUT_COUNT_ALGOS = ("norml", "maml")
+
+
+def rollout_counts_or_default(counts: Sequence[int] | None) -> tuple[int, ...]:
+    """The K of the rollout-count figure: `counts` as a tuple, or the paper's six for None.
+
+    FiguresError unless `counts` is a non-empty sequence of integers >= 1 (each K is an
+    adaptation from K rollouts, compiled on its own).
+    """
+    if counts is None:
+        return DEFAULT_ROLLOUT_COUNTS
+    counts = tuple(counts)
+    if not counts or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 1 for k in counts):
+        raise FiguresError(f"rollout counts must be integers >= 1, got {counts}")
+    return counts
 
 
 def _finite(x) -> float | None:

@@ -245,11 +245,25 @@ def test_the_default_rollout_counts_are_the_papers():
     import inspect
 
     from norml.experiments import run_experiment
+    from norml.figures import rollout_counts_or_default
 
     paper = (1, 2, 5, 10, 25, 50)  # Fig. 7's K
-    assert inspect.signature(make_figures).parameters["rollout_counts"].default == paper
-    # the commands' default (None) is make_figures' default
+    assert rollout_counts_or_default(None) == paper
+    assert rollout_counts_or_default([5, 1]) == (5, 1)  # given K are kept, in their order
+    # both library entry points (and so both commands, which pass None without the flag) default to it
+    assert inspect.signature(make_figures).parameters["rollout_counts"].default is None
     assert inspect.signature(run_experiment).parameters["rollout_counts"].default is None
+
+
+def test_make_figures_refuses_bad_rollout_counts_before_it_reads_or_writes(tmp_path):
+    from norml.figures import FiguresError
+
+    out = tmp_path / "figs"
+    for counts in ((), (0,), (1, -2), (1.0,), (True,)):
+        # the runs folder does not exist either: the K are checked first, and nothing is created
+        with pytest.raises(FiguresError, match="rollout counts must be integers >= 1"):
+            make_figures([tmp_path / "missing"], out, rollout_counts=counts)
+    assert not out.exists()
 
 
 @pytest.mark.slow
