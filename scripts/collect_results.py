@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
+import sys
 import time
 from pathlib import Path
+
+from norml.errors import NormlError
+from norml.figures import Run, find_runs
 
 RUN_FILES = ("config.json", "metrics.jsonl")
 FIGURE_SUFFIXES = (".json", ".md")
@@ -30,16 +33,16 @@ def _size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def copy_run(run: Path, dest: Path, checkpoints_mode: str) -> None:
+def copy_run(run: Run, dest: Path, checkpoints_mode: str) -> None:
     dest.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
-        shutil.copy2(run / name, dest / name)
-    checkpoints = run / "checkpoints"
+        if (run.path / name).is_file():  # a run that has just begun has no metrics yet
+            shutil.copy2(run.path / name, dest / name)
+    checkpoints = run.path / "checkpoints"
     latest = checkpoints / "latest"
     if not latest.is_file():
         return  # a run without a checkpoint yet: its metrics still count
-    config = json.loads((run / "config.json").read_text())["config"]
-    keep_all = checkpoints_mode == "all" or (checkpoints_mode == "auto" and config.get("keep_checkpoints", 3) == 0)
+    keep_all = checkpoints_mode == "all" or (checkpoints_mode == "auto" and run.config.keep_checkpoints == 0)
     steps = sorted(p for p in checkpoints.iterdir() if p.is_dir() and p.name.startswith("step_"))
     chosen = steps if keep_all else [checkpoints / latest.read_text().strip()]
     out = dest / "checkpoints"
@@ -51,26 +54,13 @@ def copy_run(run: Path, dest: Path, checkpoints_mode: str) -> None:
     shutil.copy2(latest, out / "latest")
 
 
-def find_runs(src: Path) -> list[Path]:
-    """The run directories under `src` (config.json and metrics.jsonl), through symlinked folders
-    too: fig7's `norml` is a link to fig6b's run, and results/ gets a real copy of it."""
-    runs, seen = [], set()
-    for root, dirs, files in os.walk(src, followlinks=True):
-        real = os.path.realpath(root)
-        if real in seen:  # a link back up the tree
-            dirs.clear()
-            continue
-        seen.add(real)
-        if "config.json" in files and "metrics.jsonl" in files:
-            runs.append(Path(root))
-    return sorted(runs)
-
-
 def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "auto") -> dict:
     dest = into / src.name
-    runs = find_runs(src)
+    # the runs `norml figures` reads, one or two levels down, through symlinked folders too:
+    # fig7's `norml` is a link to fig6b's run, and results/ gets a real copy of it
+    runs = find_runs([src])
     for run in runs:
-        copy_run(run, dest / run.relative_to(src), checkpoints_mode)
+        copy_run(run, dest / run.path.relative_to(src), checkpoints_mode)
     figures = src / "figures"
     if figures.is_dir():
         (dest / "figures").mkdir(parents=True, exist_ok=True)
@@ -81,7 +71,7 @@ def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "
         "source": str(src),
         "code_commit": commit,
         "copied": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "runs": [str(r.relative_to(src)) for r in runs],
+        "runs": [str(r.path.relative_to(src)) for r in runs],
         "bytes": _size(dest),
     }
     (dest / "PROVENANCE.json").write_text(json.dumps(provenance, indent=2) + "\n")
@@ -98,7 +88,11 @@ def main(argv=None) -> int:
     for src in args.sources:
         if not src.is_dir():
             parser.error(f"{str(src)!r} is not a directory")
-        p = collect(src, args.into, args.commit, args.checkpoints)
+        try:
+            p = collect(src, args.into, args.commit, args.checkpoints)
+        except NormlError as exc:  # a run that cannot be read: one line, before anything of it is copied
+            print(f"collect_results: error: {exc}", file=sys.stderr)
+            return 2
         print(f"{src} -> {args.into / src.name}: {len(p['runs'])} run(s), {p['bytes'] / 1e6:.1f} MB")
     return 0
 

@@ -43,14 +43,15 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path, script_modul
     assert [r["iteration"] for r in rows] == list(range(1, 7))
 
 
-def _fake_run(root, keep):
+def _fake_run(root, keep, small_config):
     run = root / "exp" / "norml" / "seed_0"
     for step in ("step_000001", "step_000002"):
         (run / "checkpoints" / step).mkdir(parents=True)
         (run / "checkpoints" / step / "arrays.npz").write_bytes(b"x")
     (run / "checkpoints" / "latest").write_text("step_000002")
-    (run / "config.json").write_text(json.dumps({"config": {"keep_checkpoints": keep}}))
-    (run / "metrics.jsonl").write_text("{}\n")
+    config = small_config(keep_checkpoints=keep)
+    (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))
+    (run / "metrics.jsonl").write_text('{"iteration": 1}\n')
     (run / "tensorboard").mkdir()
     return run
 
@@ -64,8 +65,8 @@ def _fake_run(root, keep):
         (3, "all", ["latest", "step_000001", "step_000002"]),
     ],
 )
-def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, script_module):
-    _fake_run(tmp_path, keep)
+def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, script_module, small_config):
+    _fake_run(tmp_path, keep, small_config)
     assert (
         script_module("collect_results").main(
             [str(tmp_path / "exp"), "--into", str(tmp_path / "results"), "--checkpoints", mode]
@@ -77,16 +78,27 @@ def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, 
     assert not (copied / "tensorboard").exists()
 
 
-def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, script_module):
+def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, script_module, small_config):
     # fig7's norml is a link to fig6b's run: results/ must hold a real copy of it
-    run = _fake_run(tmp_path / "fig6b", keep=3)
+    run = _fake_run(tmp_path / "fig6b", 3, small_config)
     exp = tmp_path / "fig7"
     (exp / "norml").mkdir(parents=True)
     (exp / "norml" / "seed_0").symlink_to(run, target_is_directory=True)
     (exp / "norml" / "seed_0_loop").symlink_to(exp, target_is_directory=True)  # a link back up the tree
     assert script_module("collect_results").main([str(exp), "--into", str(tmp_path / "results")]) == 0
     copied = tmp_path / "results" / "fig7" / "norml" / "seed_0"
-    assert not copied.is_symlink() and (copied / "metrics.jsonl").read_text() == "{}\n"
+    assert not copied.is_symlink() and (copied / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
     assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == ["latest", "step_000002"]
     provenance = json.loads((tmp_path / "results" / "fig7" / "PROVENANCE.json").read_text())
     assert provenance["runs"] == ["norml/seed_0"]
+
+
+def test_a_run_that_cannot_be_read_stops_the_copy_with_one_line(tmp_path, script_module, small_config, capsys):
+    run = _fake_run(tmp_path, 3, small_config)
+    (run.parent / "seed_1").mkdir()
+    (run.parent / "seed_1" / "config.json").write_text("{not json")
+    results = tmp_path / "results"
+    assert script_module("collect_results").main([str(tmp_path / "exp"), "--into", str(results)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("collect_results: error:") and "config.json is not valid JSON" in err, err
+    assert err.count("\n") == 1 and not results.exists()  # nothing half-copied
