@@ -145,6 +145,28 @@ def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
     assert batch.terminated.any() and not batch.valid.all()  # an episode ended: the rest was masked
 
 
+def test_simulator_threads_do_not_change_a_rollout():
+    """mujoco.batch steps each env on one thread: 1 or 2 threads give the same bits (a run may
+    resume with another --sim-threads, as results/fig6b's DR did)."""
+    policy = GaussianPolicy(14, 6, hidden=(16,), activation="tanh", log_std_init=0.0)
+    params = policy.init(jax.random.key(0))
+    tasks = hc.CheetahTask(jnp.array([1.0, 0.0, 0.0, 1.0]))
+    batches = []
+    for threads in (1, 2):
+        env = hc.HalfCheetahMotorEnv("mujoco-batch", threads)
+        sample = jax.jit(
+            lambda p, t, k, env=env: rollout_tasks(
+                env, lambda q: functools.partial(policy.act_with_noise, q), p, t, k, 3, 60, per_task_params=False
+            )
+        )
+        batches.append(jax.device_get(sample(params, tasks, jax.random.key(5))))
+    one, two = batches
+    np.testing.assert_array_equal(one.transitions.next_observations, two.transitions.next_observations)
+    np.testing.assert_array_equal(one.rewards, two.rewards)
+    np.testing.assert_array_equal(one.valid, two.valid)
+    assert one.valid.sum() > 300  # 12 episodes of up to 60 steps were compared
+
+
 def test_finished_episodes_are_absorbing_and_not_simulated(batch_env):
     task = hc.CheetahTask(jnp.float32(0.0))
     state, _ = batch_env.reset(jax.random.key(0), task)
