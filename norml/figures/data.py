@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from collections.abc import Callable, Hashable, Sequence
 from typing import Any
 
@@ -38,9 +39,10 @@ def rollout_counts_or_default(counts: Sequence[int] | None) -> tuple[int, ...]:
     if counts is None:
         return DEFAULT_ROLLOUT_COUNTS
     counts = tuple(counts)
-    if not counts or not all(isinstance(k, int) and not isinstance(k, bool) and k >= 1 for k in counts):
+    # numpy integers count as integers; a bool or a float does not
+    if not counts or not all(isinstance(k, numbers.Integral) and not isinstance(k, bool) and k >= 1 for k in counts):
         raise FiguresError(f"rollout counts must be integers >= 1, got {counts}")
-    return counts
+    return tuple(int(k) for k in counts)
 
 
 def _finite(x) -> float | None:

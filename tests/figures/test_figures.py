@@ -250,6 +250,7 @@ def test_the_default_rollout_counts_are_the_papers():
     paper = (1, 2, 5, 10, 25, 50)  # Fig. 7's K
     assert rollout_counts_or_default(None) == paper
     assert rollout_counts_or_default([5, 1]) == (5, 1)  # given K are kept, in their order
+    assert rollout_counts_or_default(np.array([2, 3])) == (2, 3)  # numpy integers are integers
     # both library entry points (and so both commands, which pass None without the flag) default to it
     assert inspect.signature(make_figures).parameters["rollout_counts"].default is None
     assert inspect.signature(run_experiment).parameters["rollout_counts"].default is None
