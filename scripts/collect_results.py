@@ -35,9 +35,8 @@ def _size(path: Path) -> int:
 
 def copy_run(run: Run, dest: Path, checkpoints_mode: str) -> None:
     dest.mkdir(parents=True, exist_ok=True)
-    for name in RUN_FILES:
-        if (run.path / name).is_file():  # a run that has just begun has no metrics yet
-            shutil.copy2(run.path / name, dest / name)
+    for name in RUN_FILES:  # both exist: find_runs has read them
+        shutil.copy2(run.path / name, dest / name)
     checkpoints = run.path / "checkpoints"
     latest = checkpoints / "latest"
     if not latest.is_file():
