@@ -46,6 +46,10 @@ class TrainConfig:
     )
     algo: str = _doc("algorithm: " + ", ".join(ALGORITHM_NAMES), default="norml")
     seed: int = _doc("seed of everything (init, tasks, env noise, actions)", default=0)
+    single_task: int = _doc(
+        "train on held-out task i (of eval_tasks) alone: an oracle, the reward-trained ceiling; -1 = every task",
+        default=-1,
+    )
     iterations: int = _doc("outer (meta) iterations", default=1000)
     # batch
     num_tasks: int = _doc("tasks per meta-iteration (M)", default=10)
@@ -330,6 +334,10 @@ def validate(config: TrainConfig) -> TrainConfig:
     for name in ("eval_every", "checkpoint_every", "keep_checkpoints", "profile_every"):
         need(getattr(config, name) >= 0, f"{name} must be >= 0, got {getattr(config, name)}")
     need(config.eval_tasks >= 1, f"eval_tasks must be >= 1, got {config.eval_tasks}")
+    need(
+        -1 <= config.single_task < config.eval_tasks,
+        f"single_task must be -1 (every task) or a held-out task 0..{config.eval_tasks - 1}, got {config.single_task}",
+    )
     for f in fields(config):
         v = getattr(config, f.name)
         if isinstance(v, float):

@@ -2,6 +2,8 @@
 
 An experiment is a list of (algorithm, seeds) trainings on one env with the presets, run as
 vmapped multi-seed programs into `OUT/ALGO/seed_<s>/`, followed by `norml figures` on OUT.
+An experiment may also train oracles: `oracle-<i>` is DR with rewards on held-out task i alone
+(config `single_task = i`), the ceiling of adaptation on that task, into `OUT/oracle-<i>/`.
 Re-running the same command resumes: finished trainings are skipped, interrupted ones resume
 from their checkpoints, missing ones start.
 
@@ -33,6 +35,27 @@ class Experiment:
     algos: tuple[str, ...]
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # 5 seeds: enough for an IQM and a bootstrap CI
     overrides: dict[str, Any] = field(default_factory=dict)
+    oracles: tuple[int, ...] = ()  # held-out tasks that get an oracle (`oracle-<i>`)
+
+    @property
+    def trainings(self) -> tuple[str, ...]:
+        """The algorithms, then the oracles: the names of the experiment's folders."""
+        return self.algos + tuple(oracle_name(i) for i in self.oracles)
+
+
+ORACLE_PREFIX = "oracle-"
+
+
+def oracle_name(task: int) -> str:
+    """The folder (and figure label) of the oracle of held-out task `task`."""
+    return f"{ORACLE_PREFIX}{task}"
+
+
+def training_config(name: str) -> tuple[str, dict[str, Any]]:
+    """An experiment's training name -> (the algorithm it trains, its extra config fields)."""
+    if name.startswith(ORACLE_PREFIX):
+        return "dr", {"single_task": int(name[len(ORACLE_PREFIX) :])}
+    return name, {}
 
 
 _KEEP_ALL = {"keep_checkpoints": 0, "checkpoint_every": 100}  # A_psi at several training iterations
@@ -91,6 +114,20 @@ EXPERIMENTS: dict[str, Experiment] = {
             # every `norml` command line (tests/test_experiments.py checks that the two agree)
             for family in ("hopper-swap", "hopper-sensor", "walker-swap", "walker-sensor", "ant-swap")
         ),
+        # beyond the paper: families that need adaptation (every actuator reversed in half the
+        # tasks); the bounds (DR and the per-task oracles) train beside NoRML and MAML
+        *(
+            Experiment(
+                family,
+                f"beyond the paper: reward-free adaptation on {family}, against DR and per-task oracles",
+                family,
+                ("norml", "maml", "dr"),
+                (0, 1, 2, 3, 4),
+                {"iterations": 100},
+                oracles=(0, 1),
+            )
+            for family in ("hopper-reverse", "walker-reverse", "ant-reverse", "halfcheetah-reverse")
+        ),
     )
 }
 
@@ -104,8 +141,9 @@ Unit = tuple[str, int]  # one training of an experiment: (algorithm, seed)
 
 
 def experiment_units(exp: Experiment, seeds: Sequence[int] | None = None) -> list[Unit]:
-    """Every (algorithm, seed) training of `exp` (with `seeds` replacing its seeds), sorted."""
-    return sorted((algo, s) for algo in exp.algos for s in (seeds or exp.seeds))
+    """Every (training, seed) of `exp` (with `seeds` replacing its seeds), sorted; a training is an
+    algorithm or an oracle (`oracle-<i>`)."""
+    return sorted((name, s) for name in exp.trainings for s in (seeds or exp.seeds))
 
 
 def shard_units(units: Sequence[Unit], index: int, count: int) -> list[Unit]:
@@ -208,11 +246,12 @@ def run_experiment(
     extra = {**exp.overrides, **(overrides or {})}
     if iterations is not None:
         extra["iterations"] = iterations
-    for algo in exp.algos:
+    for algo in exp.trainings:
         algo_seeds = [s for a, s in units if a == algo]
         if not algo_seeds:
             continue
-        config = resolve_config(exp.env, algo, overrides=extra)
+        trained_algo, fields = training_config(algo)
+        config = resolve_config(exp.env, trained_algo, overrides={**extra, **fields})
         target = out / algo
         done, groups = _seed_plan(target, algo_seeds, config.iterations)
         parallel.barrier(f"norml-experiment-{algo}-planned")  # every process planned from the same files

@@ -90,9 +90,19 @@ ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"dr": _DR}
 # log-std -1: with std 1 its 8 actuators' control cost (0.5 |a|^2 a step) outweighs the healthy
 # reward, and NoRML's returns stayed negative (seed 0: pre -54, post -46 at iteration 100); at
 # log-std -1 they are positive from the start (seed 100: pre 86, post 102 at iteration 40).
-LOCOMOTION_FAMILIES = ("ant-swap", "hopper-swap", "walker-swap", "hopper-sensor", "walker-sensor")
+LOCOMOTION_FAMILIES = (
+    "ant-swap",
+    "hopper-swap",
+    "walker-swap",
+    "hopper-sensor",
+    "walker-sensor",
+    "ant-reverse",
+    "hopper-reverse",
+    "walker-reverse",
+    "halfcheetah-reverse",
+)
 _LOCOMOTION = dict(horizon=200)
-_FAMILY_FIELDS = {"ant-swap": dict(log_std_init=-1.0)}
+_FAMILY_FIELDS = {"ant-swap": dict(log_std_init=-1.0), "ant-reverse": dict(log_std_init=-1.0)}
 PRESETS.update(
     {
         (family, algo): {**ALGORITHM_DEFAULTS.get(algo, {}), **_LOCOMOTION, **_FAMILY_FIELDS.get(family, {})}

@@ -19,7 +19,7 @@ def test_every_locomotion_family_has_its_experiment():
 
     families = {name for name, e in EXPERIMENTS.items() if e.env in LOCOMOTION_FAMILIES}
     assert families == set(LOCOMOTION_FAMILIES)
-    assert all(EXPERIMENTS[f].env == f and EXPERIMENTS[f].algos == ("norml", "dr") for f in families)
+    assert all(EXPERIMENTS[f].env == f for f in families)
 
 
 def test_experiment_trains_resumes_and_draws(tmp_path, capsys):

@@ -27,6 +27,10 @@ Families (robot + perturbation, `norml.envs.perturbations`):
 * `walker-swap`: the walker's right and left thigh actuators (0 <-> 3) exchanged in half the tasks.
 * `hopper-sensor`, `walker-sensor`: the (right) thigh joint-angle sensor (observation entry 2)
   reads off by a bias from U(-10, 10) degrees; dynamics, reward and termination see the truth.
+* `ant-reverse`, `hopper-reverse`, `walker-reverse`, `halfcheetah-reverse`: every actuator's
+  command reversed (a motor driver's polarity) in half the tasks (`ActuatorSigns.all_reversed`).
+  A state's good action on one task is its worst on the other, so one robust policy cannot do
+  well on both: these families need adaptation. Held-out tasks: normal, reversed.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from norml.envs.mujoco_robot import (
     UniformNormalNoise,
     gymnasium_asset,
 )
-from norml.envs.perturbations import ActuatorPermutation, ObservationBias, PerturbedEnv, perturb
+from norml.envs.perturbations import ActuatorPermutation, ActuatorSigns, ObservationBias, PerturbedEnv, perturb
 
 HELDOUT_SEED = 20190514  # fixed: held-out tasks never depend on a run's seed
 MAX_SENSOR_BIAS = 10.0 * math.pi / 180.0
@@ -199,14 +203,52 @@ def walker_sensor_env(sim_backend: str = "auto", sim_threads: int = 0) -> Pertur
     return _sensor_env("walker2d", "walker-sensor", sim_backend, sim_threads)
 
 
+def reverse_env(name: str, sim_backend: str = "auto", sim_threads: int = 0) -> PerturbedEnv:
+    """`<robot>-reverse` for the robot "ant", "hopper", "walker2d" or "halfcheetah": every
+    actuator reversed in half the tasks."""
+    if name == "halfcheetah":
+        from norml.envs.halfcheetah import HalfCheetah
+
+        body: MujocoRobot = HalfCheetah(sim_backend, sim_threads)
+    else:
+        body = robot(name, sim_backend, sim_threads)
+    family = "walker-reverse" if name == "walker2d" else f"{name}-reverse"
+    return perturb(body, ActuatorSigns.all_reversed(body.action_size), family, HELDOUT_SEED)
+
+
+def ant_reverse_env(sim_backend: str = "auto", sim_threads: int = 0) -> PerturbedEnv:
+    """`ant-reverse`: all eight actuators reversed in half the tasks."""
+    return reverse_env("ant", sim_backend, sim_threads)
+
+
+def hopper_reverse_env(sim_backend: str = "auto", sim_threads: int = 0) -> PerturbedEnv:
+    """`hopper-reverse`: all three actuators reversed in half the tasks."""
+    return reverse_env("hopper", sim_backend, sim_threads)
+
+
+def walker_reverse_env(sim_backend: str = "auto", sim_threads: int = 0) -> PerturbedEnv:
+    """`walker-reverse`: all six actuators reversed in half the tasks."""
+    return reverse_env("walker2d", sim_backend, sim_threads)
+
+
+def halfcheetah_reverse_env(sim_backend: str = "auto", sim_threads: int = 0) -> PerturbedEnv:
+    """`halfcheetah-reverse`: all six actuators reversed in half the tasks."""
+    return reverse_env("halfcheetah", sim_backend, sim_threads)
+
+
 __all__ = [
     "ANT",
     "HOPPER",
     "WALKER",
+    "ant_reverse_env",
     "ant_swap_env",
+    "halfcheetah_reverse_env",
+    "hopper_reverse_env",
     "hopper_sensor_env",
     "hopper_swap_env",
+    "reverse_env",
     "robot",
+    "walker_reverse_env",
     "walker_sensor_env",
     "walker_swap_env",
 ]

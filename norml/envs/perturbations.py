@@ -163,6 +163,55 @@ class ActuatorGain(Perturbation):
         return params.gain * action
 
 
+class SignParams(NamedTuple):
+    signs: Array  # [action_size]: +1 where the actuator is wired as labeled, -1 where reversed
+
+
+@dataclass(frozen=True)
+class ActuatorSigns(Perturbation):
+    """Some actuators reversed (a motor mounted backwards, a swapped wire): command_k = s_k a_k.
+
+    A task is one of the sign `patterns` (each a tuple of +1/-1, one per actuator). Training
+    tasks cycle through the patterns in an order shuffled by the key, so that every pattern is
+    equally common (the remainder is drawn at random); held-out tasks cycle through them in
+    order: `heldout(key, len(patterns))` is each pattern once. Unlike a rotation or a gain, a
+    reversal asks for the opposite action on the same state, so no single policy serves the
+    patterns: the robot analogue of the point task's rotations.
+    """
+
+    patterns: tuple[tuple[float, ...], ...]
+
+    def __post_init__(self):
+        sizes = {len(p) for p in self.patterns}
+        if not self.patterns or len(sizes) != 1:
+            raise ValueError(f"ActuatorSigns needs patterns of one length, got {self.patterns!r}")
+        if any(v not in (-1, 1) for p in self.patterns for v in p):
+            raise ValueError(f"ActuatorSigns patterns hold +1 or -1 only, got {self.patterns!r}")
+
+    @classmethod
+    def all_reversed(cls, action_size: int) -> ActuatorSigns:
+        """Two tasks: every actuator as labeled, or every one reversed (a driver's polarity)."""
+        return cls(((1.0,) * action_size, (-1.0,) * action_size))
+
+    def _table(self) -> Array:
+        return jnp.asarray(self.patterns, jnp.float32)
+
+    def sample(self, key, num_tasks):
+        order_key, rest_key = jax.random.split(key)
+        count = len(self.patterns)
+        cycled = jnp.arange(num_tasks - num_tasks % count) % count
+        rest = jax.random.choice(rest_key, count, (num_tasks % count,), replace=False)
+        index = jax.random.permutation(order_key, jnp.concatenate([cycled, rest]))
+        return SignParams(self._table()[index])
+
+    def heldout(self, key, num_tasks):
+        del key  # the patterns in order, so that each held-out task is known
+        return SignParams(self._table()[jnp.arange(num_tasks) % len(self.patterns)])
+
+    def action(self, action, params):
+        return params.signs * action
+
+
 # ---------------------------------------------------------------------------- sensors
 class BiasParams(NamedTuple):
     bias: Array  # added to the reading of observation entry `index`
@@ -272,6 +321,7 @@ __all__ = [
     "ActionRotation",
     "ActuatorGain",
     "ActuatorPermutation",
+    "ActuatorSigns",
     "Compose",
     "ObservationBias",
     "PerturbedEnv",

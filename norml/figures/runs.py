@@ -40,8 +40,14 @@ class Run:
         return self.config.seed
 
     @property
+    def group(self) -> str:
+        """What the run's seeds are grouped under: its algorithm, or `oracle-<i>` for an oracle
+        (a run trained on held-out task i alone, config `single_task`)."""
+        return f"oracle-{self.config.single_task}" if self.config.single_task >= 0 else self.algo
+
+    @property
     def label(self) -> str:
-        return f"{self.algo} seed {self.seed}"
+        return f"{self.group} seed {self.seed}"
 
 
 def paper_name(algo: str) -> str:
@@ -104,10 +110,10 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
 
 
 def group_runs(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
-    """(env, algo) -> its runs (the seeds), sorted by seed."""
+    """(env, algo) -> its runs (the seeds), sorted by seed; oracles group as `oracle-<i>` (Run.group)."""
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
-        groups.setdefault((run.env, run.algo), []).append(run)
+        groups.setdefault((run.env, run.group), []).append(run)
     return {
         k: sorted(v, key=lambda r: (r.seed, str(r.path)))
         for k, v in sorted(groups.items(), key=lambda kv: (kv[0][0], _algo_key(kv[0][1])))

@@ -33,6 +33,7 @@ from norml import envs
 from norml.algorithms import Algorithm, get_algorithm
 from norml.config import TrainConfig
 from norml.envs.base import Env, Task
+from norml.envs.single_task import SingleTaskEnv
 from norml.learner import ppo_epochs, task_axis
 from norml.learner.advantages import normalize_advantages, reward_advantages
 from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
@@ -59,6 +60,8 @@ class MetaLearner:
     def from_config(cls, config: TrainConfig, env: Env | None = None) -> MetaLearner:
         """The learner of `config`, on `env` if given (else the registered `config.env`)."""
         env = env if env is not None else envs.make(config.env, **config.env_options)
+        if config.single_task >= 0:  # an oracle: one held-out task as the whole distribution
+            env = SingleTaskEnv(env, config.single_task, config.eval_tasks)
         algorithm = get_algorithm(config.algo)
         preprocess = NormalizeObservation(env)  # the networks see normalized observations
         policy = GaussianPolicy(

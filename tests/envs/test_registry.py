@@ -159,6 +159,6 @@ def test_mujoco_families_have_presets_of_200_step_episodes(algo):
         assert (config.horizon, config.discount) == (200, 0.99)
         assert config.num_tasks == (8 if family.endswith("-sensor") else 4)
         assert (config.inner_lr_init == 0.0) == (algo == "dr")
-        assert config.log_std_init == (-1.0 if family == "ant-swap" else 0.0)
+        assert config.log_std_init == (-1.0 if family.startswith("ant-") else 0.0)
         # a command-line field still wins over the preset
         assert resolve_config(family, algo, overrides={"horizon": 1000}).horizon == 1000

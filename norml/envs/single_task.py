@@ -1,0 +1,84 @@
+"""One held-out task of a family as the whole task distribution: what an oracle trains on.
+
+An oracle is the reward-trained ceiling of adaptation: a policy trained with rewards on one task
+alone. `SingleTaskEnv(family, index, count)` is `family` whose every training and held-out task
+is `family.heldout_tasks(count)[index]`, so that an oracle's training and evaluation see exactly
+the task that the family's held-out evaluation calls task `index` (config field `single_task`,
+with `eval_tasks` as `count`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from norml.envs.base import Env
+
+tree_map = jax.tree_util.tree_map
+
+
+@dataclass(frozen=True)
+class SingleTaskEnv(Env):
+    """`family` restricted to its held-out task `index` of `count`."""
+
+    family: Env
+    index: int
+    count: int
+
+    def __post_init__(self):
+        if not 0 <= self.index < self.count:
+            raise ValueError(f"single task {self.index} is not one of the {self.count} held-out tasks (0-based)")
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.family.name
+
+    @property
+    def observation_size(self) -> int:  # type: ignore[override]
+        return self.family.observation_size
+
+    @property
+    def action_size(self) -> int:  # type: ignore[override]
+        return self.family.action_size
+
+    @property
+    def horizon(self) -> int:  # type: ignore[override]
+        return self.family.horizon
+
+    @property
+    def discount(self) -> float:  # type: ignore[override]
+        return self.family.discount
+
+    def task(self):
+        """The one task, without a leading axis."""
+        return tree_map(lambda x: x[self.index], self.family.heldout_tasks(self.count))
+
+    def _repeated(self, num_tasks: int):
+        return tree_map(lambda x: jnp.broadcast_to(x, (num_tasks, *x.shape)), self.task())
+
+    def sample_tasks(self, key, num_tasks):
+        del key
+        return self._repeated(num_tasks)
+
+    def heldout_tasks(self, num_tasks):
+        return self._repeated(num_tasks)
+
+    def reset(self, key, task):
+        return self.family.reset(key, task)
+
+    def step(self, state, action, task):
+        return self.family.step(state, action, task)
+
+    def normalize_observation(self, observation):
+        return self.family.normalize_observation(observation)
+
+    def __getattr__(self, name: str):
+        # the family's own extras (a MuJoCo family's backend, a cheetah's threads) pass through
+        if name.startswith("__") or name in ("family", "index", "count"):
+            raise AttributeError(name)
+        return getattr(self.family, name)
+
+    def __repr__(self) -> str:
+        return f"SingleTaskEnv({self.family!r}, task {self.index} of {self.count})"
