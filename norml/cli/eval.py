@@ -22,6 +22,19 @@ def add_parsers(sub) -> None:
     ev.add_argument("--deterministic", action="store_true", help="score policies by their mean actions")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--json", metavar="OUT", help="write the results to this JSON file")
+    ev.add_argument(
+        "--cross-task",
+        action="store_true",
+        help="also the cross-task matrix (adapt on task i, act on task j) and its specificity, "
+        "mean diagonal - mean off-diagonal, at the largest K of --rollouts",
+    )
+    ev.add_argument(
+        "--bounds",
+        metavar="DIR",
+        action="append",
+        help="with --cross-task: folders holding DR runs and oracles (runs with single_task) of the same env; "
+        "adds the DR floor, the oracle ceiling and the share of the gap that adaptation closes (repeatable)",
+    )
     ev.set_defaults(func=run)
 
 
@@ -62,6 +75,59 @@ def run(args) -> int:
             f"{r['post_return']:>14.3f} +- {r['post_return_ci95']:<8.3f}"
             + (f"  {r['offset_return']:>14.3f} +- {r['offset_return_ci95']:<8.3f}" if offset else "")
         )
+    if args.bounds and not args.cross_task:
+        raise CliError("--bounds needs --cross-task")
+    if args.cross_task:
+        report["cross_task"] = cross_task(args, max(rollouts))
     if args.json:
         write_text_atomic(Path(args.json), json.dumps(report, indent=2) + "\n")
     return 0
+
+
+def cross_task(args, adapt_rollouts: int) -> dict:
+    """The cross-task report (and its bounds with --bounds), printed; returned for --json."""
+    from norml.evaluation import adaptation_bounds, cross_task_run, heldout_returns
+    from norml.figures import FiguresError, find_runs
+
+    report = cross_task_run(
+        args.run_dir, args.checkpoint, args.tasks, adapt_rollouts, args.episodes, args.deterministic, args.seed
+    )
+    n = report["heldout_tasks"]
+    print(f"cross-task returns (K = {adapt_rollouts}): row i adapted on held-out task i, column j acting on task j")
+    print("      " + "".join(f"{'task ' + str(j):>12}" for j in range(n)))
+    for i, row in enumerate(report["matrix"]):
+        print(f"{'task ' + str(i):>6}" + "".join(f"{v:>12.3f}" for v in row))
+    print(
+        f"specificity (mean diagonal - mean off-diagonal) {report['specificity']:.3f}; "
+        f"pre {report['pre_return']:.3f}, post {report['post_return']:.3f}, standing {report['standing_return']:.3f}"
+        + ("" if report["offset_return"] is None else f", theta + offset {report['offset_return']:.3f}")
+    )
+    if not args.bounds:
+        return report
+    try:
+        runs = [r for r in find_runs(args.bounds) if r.env == report["env"]]
+    except FiguresError as exc:
+        raise CliError(str(exc)) from None
+    episodes = report["score_episodes"]
+
+    def score(run):
+        return heldout_returns(run.path, n, episodes, args.deterministic, args.seed)
+
+    dr = [score(r) for r in runs if r.algo == "dr" and r.config.single_task < 0]
+    oracles = [score(r) for r in runs if r.config.single_task >= 0]
+    bounds = adaptation_bounds(report, dr, oracles)
+    print(
+        f"bounds: DR {bounds['dr_return']:.3f} ({len(dr)} run(s)), oracle {bounds['oracle_return']:.3f} "
+        f"({len(oracles)} run(s)); adaptation closes {_share(bounds['gap_closed'])} of the DR-to-oracle gap"
+        + ("" if bounds["offset_gap_closed"] is None else f" (offset alone {_share(bounds['offset_gap_closed'])})")
+    )
+    print(
+        f"DR earns {_share(bounds['dr_share'])} of the oracle's return above standing: "
+        + ("the family needs adaptation" if bounds["needs_adaptation"] else "one robust policy suffices")
+    )
+    report["bounds"] = bounds
+    return report
+
+
+def _share(value) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f} %"

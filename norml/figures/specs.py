@@ -15,7 +15,7 @@ from typing import Any
 
 from norml import envs
 from norml.algorithms import ALGORITHMS
-from norml.figures import data, film, plots, report
+from norml.figures import adaptation, data, film, plots, report
 from norml.figures.runs import FiguresError, Run, first_with_checkpoint, has_checkpoint
 
 
@@ -74,7 +74,7 @@ def _select_learning_curves(job: Job) -> Selection:
 
 
 def _select_advantage(job: Job) -> Selection | None:
-    candidates = [r for algo, runs in job.groups.items() if ALGORITHMS[algo].learned_advantage for r in runs]
+    candidates = [r for runs in job.groups.values() for r in runs if ALGORITHMS[r.algo].learned_advantage]
     if not candidates:
         return None
     usable = [r for r in candidates if has_checkpoint(r)]
@@ -102,6 +102,11 @@ def _select_rollout_counts(job: Job) -> Selection | None:
     return Selection(counted, detail=f" (K = {', '.join(map(str, job.rollout_counts))})")
 
 
+def _select_adaptation(job: Job) -> Selection | None:
+    chosen = adaptation.adapting_groups(job.groups)
+    return Selection(chosen) if chosen else None
+
+
 # ---------------------------------------------------------------------------------- computations
 def _learning_curves(job: Job, groups: dict[str, list[Run]]) -> dict:
     return data.learning_curve_data(job.env, groups)
@@ -122,6 +127,10 @@ def _pitch(job: Job, chosen: dict[str, Run]) -> dict:
 
 def _film_strips(job: Job, chosen: dict[str, Run]) -> dict:
     return film.film_strip_figure_data(job.env, chosen, job.learners, job.seed)
+
+
+def _adaptation(job: Job, chosen: dict[str, list[Run]]) -> dict:
+    return adaptation.adaptation_data(job.env, {**job.groups, **chosen}, job.seed)
 
 
 def _rollout_counts(job: Job, counted: dict[str, list[Run]]) -> dict:
@@ -187,5 +196,15 @@ SPECS: tuple[FigureSpec, ...] = (
         plots.draw_rollout_counts,
         report.rollout_count_lines,
         "no norml or maml runs with checkpoints",
+    ),
+    FigureSpec(
+        "adaptation",
+        None,
+        "Reward-free adaptation between DR and the oracles: cross-task matrices and the gap closed",
+        _select_adaptation,
+        _adaptation,
+        adaptation.draw_adaptation,
+        adaptation.adaptation_lines,
+        "no runs of an adapting algorithm with checkpoints",
     ),
 )

@@ -45,6 +45,21 @@ from norml.rollouts import Batch, Policy, Transitions, episode_returns, rollout_
 tree_map = jax.tree_util.tree_map
 
 
+def _zero_policy(action_size: int):
+    """make_policy for the policy that always sends the zero command (a log-prob of 0)."""
+
+    def make_policy(_params) -> Policy:
+        def act(observation, noise):
+            del noise
+            return jnp.zeros((*observation.shape[:-1], action_size), observation.dtype), jnp.zeros(
+                observation.shape[:-1], observation.dtype
+            )
+
+        return act
+
+    return make_policy
+
+
 @dataclass(frozen=True)
 class MetaLearner:
     config: TrainConfig
@@ -351,6 +366,56 @@ class MetaLearner:
             )
             out["offset_returns"] = episode_returns(offset)
         return {name: task_axis.gather(returns, self.task_axis) for name, returns in out.items()}
+
+    def cross_task(
+        self,
+        params: Params,
+        tasks: Task,
+        data_key: jax.Array,
+        score_key: jax.Array,
+        adapt_rollouts: int | None = None,
+        score_episodes: int | None = None,
+        deterministic: bool = False,
+    ) -> dict[str, jax.Array]:
+        """Episode returns of the policy adapted on task i and acting on task j, for all i, j.
+
+        Task i's K = `adapt_rollouts` rollouts of the meta-policy feed one inner step (for NoRML
+        reward-free: (s, a, s') only); the policy adapted on i is then scored over E =
+        `score_episodes` episodes on every task j. Returns "cross" [M_i, M_j, E], "pre" [M, E]
+        (the meta-policy on j) and, for an algorithm with an offset, "offset" [M, E] (theta +
+        offset on j), "standing" [M, E] (the zero action on j: what doing nothing earns).
+        `data_key` draws the adaptation data; every policy is scored on task j with `score_key`
+        (common random numbers), so the rows differ by what adaptation did alone: for DR every
+        row is the same. Not sharded over a task axis.
+        """
+        k = adapt_rollouts or self.config.rollouts_per_task
+        e = score_episodes or self.config.rollouts_per_task
+        theta = params["policy"]
+        data = self.sample(theta, tasks, data_key, per_task_params=False, num_rollouts=k)
+        adapted = self.adapt_tasks(params, data)
+
+        def score(make_policy, policy_params):
+            batch = rollout_tasks(
+                self.env,
+                make_policy,
+                policy_params,
+                tasks,
+                score_key,
+                e,
+                self.config.horizon,
+                per_task_params=False,
+                deterministic=deterministic,
+            )
+            return episode_returns(batch)
+
+        out = {
+            "cross": jax.lax.map(lambda a: score(self.make_policy, a), adapted),
+            "pre": score(self.make_policy, theta),
+            "standing": score(_zero_policy(self.env.action_size), None),
+        }
+        if self.algorithm.offset:
+            out["offset"] = score(self.make_policy, tree_map(jnp.add, theta, params["offset"]))
+        return out
 
     def iteration(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample D_train with theta, adapt per task, sample D_test with theta_i, update."""
