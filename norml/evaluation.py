@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -132,8 +133,8 @@ def _load(run_dir, checkpoint_step: int | None):
 
 
 # ---------------------------------------------------------------------------- task specificity
-def _means(returns) -> list[float]:
-    """Per-task means of episode returns [..., E] -> nested lists of floats."""
+def _means(returns) -> list:
+    """Per-task means of episode returns [..., E] -> (nested) lists of floats."""
     return np.asarray(returns, np.float64).mean(axis=-1).tolist()
 
 
@@ -332,7 +333,7 @@ def adaptation_summary(reports: list[dict], bounds: list[dict] | None = None) ->
     """Over the seeds of one algorithm: the IQM and 95 % stratified-bootstrap CI of "specificity",
     "post_minus_offset", "post_return", "pre_return", "offset_return" and, with `bounds` (one per
     report, in order), "gap_closed"; each entry {"iqm", "ci95", "values"} (the per-seed numbers)."""
-    summary = {
+    summary: dict[str, Any] = {
         name: _interval([r[name] for r in reports])
         for name in ("specificity", "post_minus_offset", "pre_return", "offset_return", "post_return")
     }
