@@ -16,6 +16,15 @@ Decision rules (fixed before looking at the results):
 - The cheetah's pitch (Fig. 6b, one seed): DR's pitch standard deviation above fine-tuned NoRML's,
   and DR's mean return within 10 % of NoRML's (the paper's "similar return").
 - Rollouts needed (Fig. 7): the fewest K whose post-adaptation return is within 90 % of the best K.
+- Beyond the paper, the families that need adaptation (issue 22; the adaptation figure's data,
+  `norml.evaluation`, IQM over seeds with 95 % stratified-bootstrap CIs):
+  - "needs adaptation": DR's mean held-out return above standing (the zero action) is below
+    60 % of the oracles' (`norml.evaluation.needs_adaptation`);
+  - "task-specific" and "the inner step adds to the offset": the CI of the specificity (mean
+    diagonal - mean off-diagonal of the cross-task matrix), and of post - offset-only, lies above
+    0; below 0 means the reverse; otherwise inconclusive; fewer than 2 seeds: inconclusive;
+  - "closes half the gap": the IQM of (post - DR) / (oracle - DR) is at least 0.5; the claim
+    fails when the CI's upper end is below 0.5, and is inconclusive in between.
 
 Layout: norml/claims/measure.py reads the results and measures (`Results`, `finals`, `compare`,
 ...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the README table.

@@ -42,7 +42,7 @@ class Results:
             # an experiment folder that exists but cannot be read is an error (FiguresError), not "not run"
             if folder.is_dir() and any(folder.iterdir()):
                 for run in find_runs([folder]):
-                    groups.setdefault(run.algo, []).append(run)
+                    groups.setdefault(run.group, []).append(run)  # oracles apart from DR
             self._runs[experiment] = {a: sorted(rs, key=lambda r: r.seed) for a, rs in groups.items()}
         return self._runs[experiment]
 

@@ -329,6 +329,101 @@ CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
 )
 
 
+# ---------------------------------------------------------------------------------- beyond the paper
+REVERSE_FAMILIES = ("hopper-reverse", "walker-reverse")
+
+
+def _adaptation(results, family) -> dict | None:
+    """The adaptation figure's data of NoRML on `family`, or None where it is not there."""
+    data = results.figure(family, f"adaptation_{family}")
+    return (data or {}).get("algorithms", {}).get("norml")
+
+
+def _needs_adaptation(family):
+    def check(results):
+        norml = _adaptation(results, family)
+        if norml is None or norml["bounds"] is None:
+            return "", NOT_RUN
+        b = norml["bounds"][0]
+        text = (
+            f"DR {fmt(b['dr_return'], 1)}, oracle {fmt(b['oracle_return'], 1)}, standing "
+            f"{fmt(b['standing_return'], 1)}: DR earns {fmt(100 * b['dr_share'], 0)} % of the oracle above standing"
+        )
+        return text, HOLDS if b["needs_adaptation"] else FAILS
+
+    return check
+
+
+def _above_zero(family, measure, what):
+    def check(results):
+        norml = _adaptation(results, family)
+        if norml is None:
+            return "", NOT_RUN
+        entry = norml["summary"][measure]
+        seeds = norml["summary"]["seeds"]
+        if entry["ci95"] is None:
+            return f"{what} {fmt(entry['iqm'], 1)}, {len(seeds)} seed(s): too few for a CI", INCONCLUSIVE
+        low, high = entry["ci95"]
+        status = HOLDS if low > 0 else FAILS if high < 0 else INCONCLUSIVE
+        values = " / ".join(fmt(v, 1) for v in entry["values"])
+        return f"{what} IQM {fmt(entry['iqm'], 1)} [{fmt(low, 1)}, {fmt(high, 1)}], seeds {seeds} ({values})", status
+
+    return check
+
+
+def _closes_half(family):
+    def check(results):
+        norml = _adaptation(results, family)
+        if norml is None or norml["bounds"] is None:
+            return "", NOT_RUN
+        entry = norml["summary"]["gap_closed"]
+        ci = entry["ci95"]
+        values = " / ".join(fmt(v, 2) for v in entry["values"])
+        text = f"gap closed IQM {fmt(entry['iqm'], 2)}" + ("" if ci is None else f" [{fmt(ci[0], 2)}, {fmt(ci[1], 2)}]")
+        text += f", seeds {norml['summary']['seeds']} ({values})"
+        if entry["iqm"] >= 0.5:
+            return text, HOLDS
+        return text, FAILS if ci is not None and ci[1] < 0.5 else INCONCLUSIVE
+
+    return check
+
+
+ADAPTATION_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = tuple(
+    claim
+    for family in REVERSE_FAMILIES
+    for claim in (
+        (
+            f"One robust policy cannot do the {family} tasks",
+            "beyond the paper",
+            "-",
+            family,
+            _needs_adaptation(family),
+        ),
+        (
+            f"NoRML's reward-free adaptation is task-specific on {family}",
+            "beyond the paper",
+            "-",
+            family,
+            _above_zero(family, "specificity", "specificity"),
+        ),
+        (
+            f"NoRML's inner step adds to the offset on {family}",
+            "beyond the paper",
+            "-",
+            family,
+            _above_zero(family, "post_minus_offset", "post - offset only"),
+        ),
+        (
+            f"NoRML closes half the DR-to-oracle gap on {family}",
+            "beyond the paper",
+            "-",
+            family,
+            _closes_half(family),
+        ),
+    )
+)
+
+
 def _both(results, experiment):
     runs = _need(results, experiment, ("norml", "maml"))
     if runs is None:
@@ -344,7 +439,7 @@ def _both(results, experiment):
 def claims_table(results_root: str | Path) -> list[Verdict]:
     results = Results(results_root)
     verdicts = []
-    for claim, where, paper, setting, check in CLAIMS:
+    for claim, where, paper, setting, check in CLAIMS + ADAPTATION_CLAIMS:
         result, status = check(results)
         verdicts.append(Verdict(claim, where, paper, setting, result or "-", status))
     return verdicts

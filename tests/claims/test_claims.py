@@ -139,3 +139,47 @@ def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
     rollouts["algorithms"]["maml"]["post_mean"] = [95, 96, 97, 98, 99, 100]  # MAML adapts from one rollout too
     (figures / "rollout_counts_halfcheetah-motor.json").write_text(json.dumps(rollouts))
     assert verdicts(tmp_path)["NoRML adapts from one rollout, MAML needs five or more"].status == FAILS
+
+
+def test_adaptation_claims_follow_the_decision_rules(tmp_path):
+    from norml.claims.measure import INCONCLUSIVE
+    from norml.evaluation import adaptation_bounds, adaptation_summary
+
+    family = "hopper-reverse"
+
+    def write(posts, offsets, specificities, dr=100.0, oracle=300.0, standing=50.0):
+        reports = [
+            {
+                "env": family,
+                "heldout_tasks": 2,
+                "run_seed": s,
+                "pre_return": 0.0,
+                "post_return": p,
+                "offset_return": o,
+                "post_minus_offset": p - o,
+                "specificity": sp,
+                "standing": [standing] * 2,
+                "standing_return": standing,
+            }
+            for s, (p, o, sp) in enumerate(zip(posts, offsets, specificities, strict=True))
+        ]
+        bound = {"run_dir": "x", "env": family, "eval_tasks": 2, "returns": [dr, dr], "algo": "dr", "single_task": -1}
+        oracles = [{**bound, "algo": "dr", "single_task": j, "returns": [oracle, oracle]} for j in (0, 1)]
+        bounds = [adaptation_bounds(r, [bound], oracles) for r in reports]
+        data = {"algorithms": {"norml": {"bounds": bounds, "summary": adaptation_summary(reports, bounds)}}}
+        figures = tmp_path / family / "figures"
+        figures.mkdir(parents=True, exist_ok=True)
+        (figures / f"adaptation_{family}.json").write_text(json.dumps(data))
+        return verdicts(tmp_path)
+
+    assert verdicts(tmp_path)[f"One robust policy cannot do the {family} tasks"].status == NOT_RUN
+    v = write(posts=[260, 250, 270, 240, 280], offsets=[150] * 5, specificities=[60, 70, 80, 65, 75])
+    assert v[f"One robust policy cannot do the {family} tasks"].status == HOLDS  # (100-50)/(300-50) = 20 %
+    assert v[f"NoRML's reward-free adaptation is task-specific on {family}"].status == HOLDS
+    assert v[f"NoRML's inner step adds to the offset on {family}"].status == HOLDS
+    assert v[f"NoRML closes half the DR-to-oracle gap on {family}"].status == HOLDS  # IQM 0.8
+    v = write(posts=[110, 90, 130, 100, 120], offsets=[110, 95, 125, 101, 119], specificities=[5, -5, 2, -3, 1], dr=250)
+    assert v[f"One robust policy cannot do the {family} tasks"].status == FAILS  # 80 %
+    assert v[f"NoRML's reward-free adaptation is task-specific on {family}"].status == INCONCLUSIVE
+    closes = v[f"NoRML closes half the DR-to-oracle gap on {family}"]
+    assert closes.status == FAILS and "gap closed IQM -2.80" in closes.result  # (110 - 250) / 50, ...
