@@ -123,16 +123,21 @@ def register(
     return spec
 
 
+def gymnasium_entry(spec: EnvSpec) -> tuple[str, dict[str, Any]]:
+    """(entry point, kwargs) under which `spec`'s Gymnasium id is registered."""
+    assert spec.gymnasium is not None
+    if spec.gymnasium.entry_point is None:  # the generic adapter, told which env it steps
+        return "norml.envs.gymnasium_adapter:FunctionalGymEnv", {"env": spec.name}
+    return spec.gymnasium.entry_point, {}  # a hand-written Gymnasium env
+
+
 def _register_with_gymnasium(spec: EnvSpec) -> None:
     try:
         import gymnasium
     except ImportError:  # Gymnasium is only needed for the Gymnasium API, not for training
         return
     assert spec.gymnasium is not None
-    if spec.gymnasium.entry_point is None:  # the generic adapter, told which env it steps
-        entry, kwargs = "norml.envs.gymnasium_adapter:FunctionalGymEnv", {"env": spec.name}
-    else:  # a hand-written Gymnasium env; its spec's kwargs are passed to gymnasium.make
-        entry, kwargs = spec.gymnasium.entry_point, {}
+    entry, kwargs = gymnasium_entry(spec)
     existing = gymnasium.registry.get(spec.gymnasium.id)
     if existing is None or (existing.entry_point, existing.kwargs) != (entry, kwargs):
         # no max_episode_steps: each env truncates at its own horizon

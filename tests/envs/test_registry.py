@@ -138,14 +138,16 @@ def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkey
 
 def test_the_light_gymnasium_table_agrees_with_the_registrations():
     """`import norml` registers the built-in Gymnasium ids from a table without importing JAX."""
+    from norml.envs.registry import gymnasium_entry
     from norml.gymnasium_registry import GYMNASIUM_ENVS
 
     built_in = {}
-    for name in ("point-shaped", "point-sparse", "cartpole-sensor", "halfcheetah-motor"):
-        gym = envs.spec(name).gymnasium
-        assert gym is not None and gym.entry_point is not None
-        built_in[gym.id] = gym.entry_point
-    assert {k: v for k, v in GYMNASIUM_ENVS.items() if k in built_in} == built_in
+    for name in envs.names():
+        spec = envs.spec(name)
+        if spec.gymnasium is not None and spec.gymnasium.id.startswith("norml/"):
+            built_in[spec.gymnasium.id] = gymnasium_entry(spec)
+    # every built-in id, the locomotion families' generic adapters among them, exists after `import norml`
+    assert built_in == GYMNASIUM_ENVS
 
 
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
