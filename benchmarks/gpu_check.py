@@ -327,13 +327,18 @@ class TrainingPrograms:
         return (*self.compiled[key], False)
 
 
-def _timed_iterations(compiled, state, iterations: int, repeats: int) -> tuple[float, float]:
-    """(seconds of the first call, best seconds per iteration over `repeats` later calls)."""
+def _timed_iterations(
+    compiled, state, iterations: int, repeats: int, warm_up: bool = True
+) -> tuple[float | None, float]:
+    """(seconds of the first call, or None without `warm_up`; best seconds per iteration over
+    `repeats` later calls)."""
     import jax
 
-    start = time.perf_counter()
-    jax.block_until_ready(compiled(state, iterations))
-    first_call_s = time.perf_counter() - start
+    first_call_s = None
+    if warm_up:
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(state, iterations))
+        first_call_s = time.perf_counter() - start
     best = math.inf
     for _ in range(repeats):
         start = time.perf_counter()
@@ -371,7 +376,7 @@ def seeds_against_one(
     program reused where stage 4 compiled it); speedup_over_sequential = S t(1) / t(S)."""
     overrides = {**overrides, "iterations_per_call": iterations}
     config, one, one_state, one_compile_s, reused = programs.get(env, overrides, [seeds[0]])
-    _, one_seed = _timed_iterations(one, one_state, iterations, repeats)
+    _, one_seed = _timed_iterations(one, one_state, iterations, repeats, warm_up=not reused)
     _, every, every_state, every_compile_s, _ = programs.get(env, overrides, seeds)
     _, all_seeds = _timed_iterations(every, every_state, iterations, repeats)
     return {
@@ -422,7 +427,11 @@ class StageRun:
                 results[key] = {"status": "ok", **measurement()}
             except Exception as exc:  # one failed measurement must not hide the others
                 results[key] = {"status": "failed", **error_fields(exc)}
-            results[key]["seconds"] = time.perf_counter() - start
+            except BaseException as exc:  # Terminated, KeyboardInterrupt: recorded, then raised on
+                results[key] = {"status": "failed", **error_fields(exc)}
+                raise
+            finally:
+                results[key]["seconds"] = time.perf_counter() - start
         self.check.log(f"{self.record['name']}: {key} {results[key]['status']}")
         self.check.write()
         return results[key]
@@ -447,7 +456,8 @@ def run_agreement(stage: StageRun) -> None:
                 result["status"] = "failed"
                 result["error"] = (
                     f"MJX and mujoco-batch differ by up to {result['qpos_max_abs_diff']:.3g} (qpos) and "
-                    f"{result['qvel_max_abs_diff']:.3g} (qvel) over {result['steps']} steps; tolerance {result['tolerance']}"
+                    f"{result['qvel_max_abs_diff']:.3g} (qvel) over {result['steps']} steps; "
+                    f"tolerance {result['tolerance']}"
                 )
             return result
 

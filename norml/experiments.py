@@ -100,7 +100,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             (0,),
         ),
         # beyond the paper: NoRML and DR on Gymnasium's v5 robots with their presets (norml.presets),
-        # 100 iterations; `norml eval` on each seed splits post - pre into offset and inner step
+        # 100 iterations, and an oracle per held-out task (2 for a swap, 4 for a sensor family);
+        # the adaptation figure splits post - pre into offset and inner step
         *(
             Experiment(
                 family,
@@ -109,6 +110,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 ("norml", "dr"),
                 (0, 1, 2),
                 {"iterations": 100},
+                oracles=tuple(range(4 if family.endswith("-sensor") else 2)),
             )
             # presets.LOCOMOTION_FAMILIES, spelled out: importing presets here would load JAX for
             # every `norml` command line (tests/test_experiments.py checks that the two agree)

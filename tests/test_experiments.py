@@ -57,3 +57,17 @@ def test_unknown_experiment_is_one_line_exit_2(capsys):
     assert main(["experiment", "fig99"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown experiment 'fig99'" in err[0]
+
+
+def test_oracles_are_trainings_of_dr_on_one_held_out_task():
+    from norml.experiments import experiment_units, training_config
+    from norml.presets import resolve_config
+
+    exp = EXPERIMENTS["hopper-reverse"]
+    assert exp.trainings == ("norml", "maml", "dr", "oracle-0", "oracle-1")
+    assert ("oracle-1", 3) in experiment_units(exp) and len(experiment_units(exp, (0, 1))) == 10
+    algo, fields = training_config("oracle-1")
+    assert (algo, fields) == ("dr", {"single_task": 1})
+    config = resolve_config(exp.env, algo, overrides={**exp.overrides, **fields})
+    assert (config.single_task, config.eval_tasks, config.iterations) == (1, 2, 100)
+    assert training_config("norml") == ("norml", {})

@@ -21,16 +21,10 @@ STAGES = ["device", "agreement", "throughput", "meta_iteration", "seeds"]
 def gpu_check():
     spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "benchmarks" / "gpu_check.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up while it loads
     spec.loader.exec_module(module)
-    return module
-
-
-@pytest.fixture(scope="module")
-def dry_run(gpu_check, tmp_path_factory):
-    """(exit status, report) of one whole --dry run, shared by the tests that read it."""
-    out = tmp_path_factory.mktemp("gpu_check") / "dry.json"
-    status = gpu_check.main(["--dry", "--out", str(out)])
-    return status, json.loads(out.read_text()), out
+    yield module
+    sys.modules.pop(spec.name, None)
 
 
 def numbers(tree, path=""):
@@ -49,9 +43,7 @@ def stages(report) -> dict[str, dict]:
     return {stage["name"]: stage for stage in report["stages"]}
 
 
-def test_dry_run_reports_every_stage_ok(dry_run):
-    status, report, out = dry_run
-    assert status == 0
+def check_every_stage_ok(report, out: Path) -> None:
     assert [stage["name"] for stage in report["stages"]] == STAGES
     assert {name: stage["status"] for name, stage in stages(report).items()} == dict.fromkeys(STAGES, "ok")
     assert report["dry"] is True and report["complete"] is True and report["budget_s"] == 420
@@ -66,8 +58,7 @@ def test_dry_run_reports_every_stage_ok(dry_run):
     assert device["backend"] == "cpu" and device["versions"]["mujoco-mjx"] != "not installed"
 
 
-def test_dry_run_mjx_agrees_with_mujoco_batch(dry_run):
-    _, report, _ = dry_run
+def check_mjx_agrees_with_mujoco_batch(report) -> None:
     results = stages(report)["agreement"]["results"]
     assert set(results) == {"halfcheetah", "hopper"}
     for robot, result in results.items():
@@ -79,8 +70,7 @@ def test_dry_run_mjx_agrees_with_mujoco_batch(dry_run):
         assert max(result["qpos_max_abs_diff"], result["qvel_max_abs_diff"]) <= result["tolerance"]
 
 
-def test_dry_run_timings_are_positive_and_finite(dry_run):
-    _, report, _ = dry_run
+def check_timings_positive_and_finite(report) -> None:
     by_name = stages(report)
     assert set(by_name["throughput"]["results"]) == {
         "halfcheetah/mjx",
@@ -97,6 +87,18 @@ def test_dry_run_timings_are_positive_and_finite(dry_run):
             assert math.isfinite(value) and value > 0, (name, path, value)
     for result in by_name["meta_iteration"]["results"].values():
         assert {"compile_s", "first_call_s", "s_per_iteration", "env_steps_per_s"} <= set(result)
+
+
+# One test for the whole dry run, so that pytest-xdist runs it once (about 1.5-3 minutes on 2
+# busy cores, most of it compiling two MJX and five training programs).
+@pytest.mark.slow
+def test_dry_run_reports_every_stage_ok(gpu_check, tmp_path):
+    out = tmp_path / "dry.json"
+    assert gpu_check.main(["--dry", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    check_every_stage_ok(report, out)
+    check_mjx_agrees_with_mujoco_batch(report)
+    check_timings_positive_and_finite(report)
 
 
 def test_a_budget_too_small_skips_the_later_stages_and_still_reports(gpu_check, tmp_path, monkeypatch):

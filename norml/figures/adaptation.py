@@ -6,7 +6,10 @@ of the oracles (a policy trained with rewards on each held-out task alone, the c
 the cross-task matrix of its lowest seed beside them. DR and the oracles are drawn where the
 runs include them (an experiment's `dr/` and `oracle-<i>/`). The numbers come from
 `norml.evaluation` (`cross_task_run`, `heldout_returns`, `adaptation_bounds`,
-`adaptation_summary`), at the runs' own K and E, on at most `MAX_TASKS` held-out tasks.
+`adaptation_summary`), at the runs' own K and E, on at most `MAX_TASKS` held-out tasks. The
+adaptation data are stochastic (the meta-policy explores); every policy is scored by its mean
+action, as a robot would run it, so that no policy is judged by its exploration noise and the
+zero action ("standing") is a fair comparison.
 """
 
 from __future__ import annotations
@@ -46,13 +49,17 @@ def adaptation_data(env: str, groups: dict[str, list[Run]], seed: int) -> dict:
         reports = []
         for run in runs:
             n = min(run.config.eval_tasks, MAX_TASKS)
-            reports.append(cross_task_run(run.path, num_tasks=n, seed=seed))
+            reports.append(cross_task_run(run.path, num_tasks=n, deterministic=True, seed=seed))
         n, e = reports[0]["heldout_tasks"], reports[0]["score_episodes"]
         bounds = None
-        dr = [heldout_returns(r.path, n, e, seed=seed) for r in dr_runs]
+        dr = [heldout_returns(r.path, n, e, deterministic=True, seed=seed) for r in dr_runs]
         have_oracles = {o.config.single_task for o in oracle_runs if o.config.eval_tasks == n} >= set(range(n))
         if dr and have_oracles:
-            oracles = [heldout_returns(r.path, n, e, seed=seed) for r in oracle_runs if r.config.eval_tasks == n]
+            oracles = [
+                heldout_returns(r.path, n, e, deterministic=True, seed=seed)
+                for r in oracle_runs
+                if r.config.eval_tasks == n
+            ]
             bounds = [adaptation_bounds(report, dr, oracles) for report in reports]
         algorithms[algo] = {
             "label": paper_name(algo),
