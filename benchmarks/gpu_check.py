@@ -23,6 +23,7 @@ off still reports what it measured. Exit status: 0 when no stage failed, 1 other
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import functools
 import json
@@ -40,7 +41,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 DEFAULT_BUDGET_S = 420.0  # with the install, gpu_check.sh fits 8 minutes on one H100
 DEFAULT_TOLERANCE = 1e-3  # MJX (float32) against C MuJoCo (float64) over 10 env steps, as the env tests
@@ -72,8 +73,8 @@ class Sizes:
     throughput_batch: tuple[int, int] | None  # (tasks, rollouts per task); None: the env's training batch
     throughput_repeats: int
     training_overrides: dict[str, Any]  # over every preset in stages 4 and 5
-    training_iterations: int  # iterations per timed call
-    training_repeats: int
+    training_iterations: dict[str, int]  # env -> iterations per timed call (1 where not named)
+    training_repeats: int  # timed calls after the first
     cheetah_backend: str  # halfcheetah-motor's sim_backend in stages 4 and 5
     stage_minimum_s: float  # a stage given less than this is skipped (the device stage never is)
 
@@ -85,8 +86,9 @@ GPU_SIZES = Sizes(
     throughput_batch=None,
     throughput_repeats=3,
     training_overrides={},
-    training_iterations=1,
-    training_repeats=2,
+    # a cheetah iteration simulates 400k env steps; the point and cartpole ones take milliseconds
+    training_iterations={"point-shaped": 20, "cartpole-sensor": 20},
+    training_repeats=1,
     cheetah_backend="mjx",
     stage_minimum_s=20.0,
 )
@@ -99,7 +101,7 @@ DRY_SIZES = Sizes(
     throughput_batch=(2, 2),
     throughput_repeats=2,
     training_overrides={"num_tasks": 2, "rollouts_per_task": 2, "horizon": 5, "eval_tasks": 2},
-    training_iterations=1,
+    training_iterations={},
     training_repeats=1,
     cheetah_backend="mujoco-batch",
     stage_minimum_s=1.0,
@@ -301,18 +303,27 @@ def simulation_throughput(
     }
 
 
+class TrainingProgram(NamedTuple):
+    config: Any  # the resolved TrainConfig
+    compiled: Any  # the compiled chunk runner: (state, iterations) -> (state, metrics)
+    state: Any  # the initial TrainState, a leading seed axis
+    init_s: float  # seconds of init_states (its own small program compiles)
+    compile_s: float  # seconds to trace and compile the training program
+    reused: bool  # compiled before, by an earlier measurement
+
+
 @dataclass
 class TrainingPrograms:
     """Compiled NoRML training programs, kept so that stage 5 re-times stage 4's one-seed program."""
 
-    compiled: dict[tuple, tuple[Any, Any, Any, float]] = field(default_factory=dict)
+    programs: dict[tuple, TrainingProgram] = field(default_factory=dict)
 
-    def get(self, env: str, overrides: dict[str, Any], seeds: list[int]) -> tuple[Any, Any, Any, float, bool]:
-        """The program for (env, overrides) over `seeds`: (config, compiled, initial state, compile
-        seconds, whether it was compiled before). `overrides` go over the NoRML preset."""
+    def get(self, env: str, overrides: dict[str, Any], seeds: list[int]) -> TrainingProgram:
+        """The one-device training program of NoRML on `env` (its preset under `overrides`) over
+        `seeds` (vmapped when more than one), compiled here or before."""
         key = (env, json.dumps(overrides, sort_keys=True), tuple(seeds))
-        if key in self.compiled:
-            return (*self.compiled[key], True)
+        if key in self.programs:
+            return self.programs[key]._replace(reused=True)
         from norml.learner import MetaLearner
         from norml.presets import resolve_config
         from norml.training.train import init_states, make_chunk_runner
@@ -320,11 +331,21 @@ class TrainingPrograms:
         config = resolve_config(env, "norml", overrides=overrides)
         learner = MetaLearner.from_config(config)
         build_mjx_outside_traces(learner.env)
-        state = init_states(learner, seeds)
+        start = time.perf_counter()
+        state = jax_block(init_states(learner, seeds))
+        init_s = time.perf_counter() - start
         start = time.perf_counter()
         compiled = make_chunk_runner(learner, state).lower(state, config.iterations_per_call).compile()
-        self.compiled[key] = (config, compiled, state, time.perf_counter() - start)
-        return (*self.compiled[key], False)
+        program = TrainingProgram(config, compiled, state, init_s, time.perf_counter() - start, False)
+        self.programs[key] = program
+        return program
+
+
+def jax_block(tree):
+    """`tree` once every array in it is computed (jax.block_until_ready)."""
+    import jax
+
+    return jax.block_until_ready(tree)
 
 
 def _timed_iterations(
@@ -354,15 +375,17 @@ def meta_iteration_seconds(
     program (init excluded), its first call of `iterations` iterations, and the steady-state seconds
     per iteration; env_steps_per_s counts every slot of D_train and D_test (2 M K H an iteration)."""
     overrides = {**overrides, "iterations_per_call": iterations}
-    config, compiled, state, compile_s, _ = programs.get(env, overrides, [0])
-    first_call_s, per_iteration = _timed_iterations(compiled, state, iterations, repeats)
+    program = programs.get(env, overrides, [0])
+    first_call_s, per_iteration = _timed_iterations(program.compiled, program.state, iterations, repeats)
+    config = program.config
     env_steps = 2 * config.num_tasks * config.rollouts_per_task * config.horizon
     return {
         "env": env,
         "env_kwargs": config.env_options,
         "batch": f"{config.num_tasks}x{config.rollouts_per_task}x{config.horizon}",
         "iterations_per_call": iterations,
-        "compile_s": compile_s,
+        "init_s": program.init_s,
+        "compile_s": program.compile_s,
         "first_call_s": first_call_s,
         "s_per_iteration": per_iteration,
         "env_steps_per_s": env_steps / per_iteration,
@@ -375,18 +398,20 @@ def seeds_against_one(
     """Seconds per iteration of `seeds` vmapped in one program beside one seed (re-timed here, its
     program reused where stage 4 compiled it); speedup_over_sequential = S t(1) / t(S)."""
     overrides = {**overrides, "iterations_per_call": iterations}
-    config, one, one_state, one_compile_s, reused = programs.get(env, overrides, [seeds[0]])
-    _, one_seed = _timed_iterations(one, one_state, iterations, repeats, warm_up=not reused)
-    _, every, every_state, every_compile_s, _ = programs.get(env, overrides, seeds)
-    _, all_seeds = _timed_iterations(every, every_state, iterations, repeats)
+    one = programs.get(env, overrides, [seeds[0]])
+    _, one_seed = _timed_iterations(one.compiled, one.state, iterations, repeats, warm_up=not one.reused)
+    every = programs.get(env, overrides, seeds)
+    _, all_seeds = _timed_iterations(every.compiled, every.state, iterations, repeats)
+    config = one.config
     return {
         "env": env,
         "env_kwargs": config.env_options,
         "batch": f"{config.num_tasks}x{config.rollouts_per_task}x{config.horizon}",
+        "iterations_per_call": iterations,
         "seeds": len(seeds),
-        "one_seed_compile_s": one_compile_s,
-        "one_seed_program_reused": reused,
-        "all_seeds_compile_s": every_compile_s,
+        "one_seed_compile_s": one.compile_s,
+        "one_seed_program_reused": one.reused,
+        "all_seeds_compile_s": every.compile_s,
         "s_per_iteration_one_seed": one_seed,
         "s_per_iteration_all_seeds": all_seeds,
         "speedup_over_sequential": len(seeds) * one_seed / all_seeds,
@@ -499,7 +524,7 @@ def run_meta_iteration(stage: StageRun) -> None:
                 stage.check.programs,
                 env,
                 training_overrides(sizes, env),
-                sizes.training_iterations,
+                sizes.training_iterations.get(env, 1),
                 sizes.training_repeats,
             ),
         )
@@ -515,7 +540,7 @@ def run_seeds(stage: StageRun) -> None:
             SEEDS_ENV,
             training_overrides(sizes, SEEDS_ENV),
             stage.args.seeds,
-            sizes.training_iterations,
+            sizes.training_iterations.get(SEEDS_ENV, 1),
             sizes.training_repeats,
         ),
     )
@@ -562,7 +587,7 @@ class Check:
         self.args = args
         self.sizes = DRY_SIZES if args.dry else GPU_SIZES
         if args.cheetah_backend:
-            self.sizes = Sizes(**{**self.sizes.__dict__, "cheetah_backend": args.cheetah_backend})
+            self.sizes = dataclasses.replace(self.sizes, cheetah_backend=args.cheetah_backend)
         self.start = time.monotonic()
         self.programs = TrainingPrograms()
         self.no_gpu = False
@@ -582,7 +607,7 @@ class Check:
                 "cpu_count": os.cpu_count(),
                 "argv": sys.argv if args.argv is None else args.argv,
             },
-            "sizes": self.sizes.__dict__,
+            "sizes": dataclasses.asdict(self.sizes),
             "stages": [
                 {"name": s.name, "status": "pending", "budget_s": None, "seconds": None, "results": {}} for s in STAGES
             ],
@@ -697,14 +722,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+STOPPED = 143  # the exit status of a check stopped by SIGTERM or Ctrl-C (128 + SIGTERM)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the check with the command line `argv`; returns the exit status (0: no stage failed)."""
+    """Run the check with the command line `argv`; returns the exit status: 0 when the check
+    ran to its end and no stage failed, 1 when one failed, STOPPED when a signal stopped it."""
     args = parse_args(argv)
     if args.dry and "jax" not in sys.modules:
         os.environ["JAX_PLATFORMS"] = "cpu"  # the dry check is the CPU's, on any machine
     check = Check(args)
     check.write()
-    previous = None
+    previous, stopped = None, False
     if threading.current_thread() is threading.main_thread():
 
         def terminate(signum, frame):
@@ -715,6 +744,7 @@ def main(argv: list[str] | None = None) -> int:
         check.run()
         check.report["complete"] = True
     except (Terminated, KeyboardInterrupt) as exc:
+        stopped = True
         for record in check.report["stages"]:
             if record["status"] == "pending":
                 record.update(status="skipped", note=f"the check was stopped: {type(exc).__name__}")
@@ -725,8 +755,12 @@ def main(argv: list[str] | None = None) -> int:
         check.write()
     failed = [r["name"] for r in check.report["stages"] if r["status"] == "failed"]
     check.log(f"report: {args.out}; " + (f"failed: {', '.join(failed)}" if failed else "no stage failed"))
-    return 1 if failed or not check.report["complete"] else 0
+    return STOPPED if stopped else 1 if failed else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    status = main()
+    if status == STOPPED:  # leave at once: the interpreter's teardown can crash beside an interrupted JAX
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)

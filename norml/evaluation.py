@@ -118,6 +118,9 @@ def _load(run_dir, checkpoint_step: int | None):
     from norml.training import checkpoint
 
     run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        what = "is not a directory" if run_dir.exists() else "does not exist"
+        raise checkpoint.CheckpointError(f"run directory {str(run_dir)!r} {what}")
     path = (
         (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(checkpoint_step))
         if checkpoint_step is not None

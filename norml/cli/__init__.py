@@ -34,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=overview(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    from norml import __version__
+
+    parser.add_argument("--version", action="version", version=f"norml {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for command in COMMANDS:
         command.add_parsers(sub)

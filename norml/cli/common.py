@@ -24,7 +24,12 @@ class CliError(NormlError):
 
 
 class Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors raise CliError (one line) instead of exiting."""
+    """An ArgumentParser whose usage errors raise CliError (one line) instead of exiting, and
+    which takes no abbreviation of a flag (`--lr` is not silently `--lr-schedule`)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):  # one line, not usage + traceback
         raise CliError(message)

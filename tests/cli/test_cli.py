@@ -104,6 +104,12 @@ def test_config_file_then_command_line_overrides(tmp_path, capsys):
         (["train", "--env", "point-shaped", "--algo", "norml", "--ppo-minibatches", "3"], "must divide num_tasks"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--no-such-field", "1"], "unrecognized arguments"),
         (["train", "--env", "point-shaped"], "train needs --env and --algo"),
+        # an abbreviation is no flag: --lr is not taken as --lr-schedule
+        (["train", "--env", "point-shaped", "--algo", "norml", "--lr", "1e-3"], "unrecognized arguments: --lr"),
+        (
+            ["train", "--env", "hopper-reverse", "--algo", "dr", "--single-task", "2"],
+            "single_task must be -1 (every task) or a held-out task 0..1",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(args, message, capsys, tmp_path):
@@ -315,3 +321,13 @@ def test_no_module_below_the_command_line_imports_it():
             if any(n == "norml.cli" or n.startswith("norml.cli.") for n in names):
                 offenders.append(f"{path.relative_to(root)}:{node.lineno}")
     assert offenders == []
+
+
+def test_version_and_a_missing_run_directory(capsys, tmp_path):
+    from norml import __version__
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == f"norml {__version__}"
+    code, _, err = run_cli(["eval", str(tmp_path / "nowhere")], capsys)
+    assert code == 2 and f"run directory '{tmp_path / 'nowhere'}' does not exist" in err
