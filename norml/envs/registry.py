@@ -16,6 +16,8 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import inspect
+import os
+import sys
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -159,6 +161,21 @@ def _load_entry_points() -> None:
             ) from exc
 
 
+def _import_from_here(module: str) -> None:
+    """Import `module`, also from the working directory: a console script (`norml train`) does not
+    have it on sys.path, unlike `python -m` or `python script.py`, so that `--env
+    examples.custom_env:NAME` works from the folder that holds `examples/` either way."""
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        here = os.getcwd()
+        top = module.partition(".")[0]
+        if exc.name != top or here in sys.path or "" in sys.path:
+            raise
+        sys.path.append(here)  # after everything installed: a local folder never shadows a package
+        importlib.import_module(module)
+
+
 def spec(name: str) -> EnvSpec:
     """The registration of `name` (importing MODULE first for `MODULE:NAME`)."""
     if not isinstance(name, str):
@@ -168,7 +185,7 @@ def spec(name: str) -> EnvSpec:
     if ":" in name:
         module, _, short = name.partition(":")
         try:
-            importlib.import_module(module)
+            _import_from_here(module)
         except ImportError as exc:
             raise UnknownEnvError(f"env {name!r}: cannot import module {module!r} ({exc})") from None
         if short not in _REGISTRY:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import sys
 import textwrap
 
 import gymnasium
@@ -164,3 +165,21 @@ def test_mujoco_families_have_presets_of_200_step_episodes(algo):
         assert config.log_std_init == (-1.0 if family.startswith("ant-") else 0.0)
         # a command-line field still wins over the preset
         assert resolve_config(family, algo, overrides={"horizon": 1000}).horizon == 1000
+
+
+def test_module_name_envs_import_from_the_working_directory(tmp_path, monkeypatch):
+    """A console script has no working directory on sys.path; MODULE:NAME still finds MODULE there."""
+    package = tmp_path / "my_robots"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "reach.py").write_text(
+        "from norml import envs\n"
+        "from norml.envs.point import point_env\n"
+        "envs.register('cwd-reach', point_env, description='registered from the working directory')\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    assert envs.spec("my_robots.reach:cwd-reach").name == "cwd-reach"
+    assert sys.path[-1] == str(tmp_path)  # appended: nothing installed is shadowed
+    with pytest.raises(envs.UnknownEnvError, match="cannot import module 'no_such_module'"):
+        envs.spec("no_such_module:thing")
