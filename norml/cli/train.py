@@ -101,7 +101,9 @@ def run(args) -> int:
         config = resolve_config(args.env, args.algo, file_fields, overrides, network=args.network)
         label = f"seeds{args.seeds}" if seeds else f"seed{config.seed}"
         out = args.out or str(
-            Path("runs") / f"{config.env}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+            # MODULE:NAME -> NAME: a folder name without a colon
+            Path("runs")
+            / f"{config.env.rpartition(':')[2]}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
         )
         # refuse a used or unwritable directory before any work (process 0 writes)
         for path in ([seed_dir(out, s) for s in seeds] if seeds else [out]) if parallel.is_writer() else []:
@@ -112,6 +114,7 @@ def run(args) -> int:
 
         bar = tqdm(total=config.iterations, desc=f"{config.env} {config.algo}", unit="it", dynamic_ncols=True)
         bar.update(done_before)
+        bar.set_postfix_str("compiling the training program (seconds to minutes, once)", refresh=True)
 
     def on_chunk(chunk):
         if bar is not None:
@@ -143,8 +146,19 @@ def run(args) -> int:
     for seed, result in zip(seeds or [config.seed], results, strict=True):
         window = min(50, len(result.metrics))
         print(
-            f"  seed {seed}: pre_return {result.final('pre_return', window):.4f}, "
+            f"  seed {seed}: {_held_out(result.metrics)}training pre_return {result.final('pre_return', window):.4f}, "
             f"post_return {result.final('post_return', window):.4f} (mean of the last {window} iterations)"
         )
     print(f"  wrote {out}: config.json, metrics.jsonl and checkpoints{' per seed_<s>/' if seeds else ''}")
     return 0
+
+
+def _held_out(metrics: list[dict]) -> str:
+    """'held-out pre X, post Y +- H (iteration I); ' from the last evaluated row, '' if none."""
+    for row in reversed(metrics):
+        if isinstance(row.get("eval_post_return"), (int, float)):
+            return (
+                f"held-out pre {row['eval_pre_return']:.4f}, post {row['eval_post_return']:.4f} "
+                f"+- {row.get('eval_post_return_ci95', float('nan')):.4f} (iteration {row['iteration']}); "
+            )
+    return ""

@@ -48,6 +48,9 @@ def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
     for key in ("pre_return", "post_return", "env_steps", "wall_time"):
         assert all(isinstance(r[key], (int, float)) for r in rows)
     assert "post_return" in stdout and "done:" in stdout
+    # the summary leads with the final held-out evaluation (the end of training evaluates)
+    final = rows[-1]
+    assert f"held-out pre {final['eval_pre_return']:.4f}, post {final['eval_post_return']:.4f}" in stdout
 
 
 def test_config_file_then_command_line_overrides(tmp_path, capsys):
