@@ -340,8 +340,11 @@ class MjxBackend:
             raise ImportError("sim_backend 'mjx' needs mujoco-mjx: pip install 'norml[mjx]'") from exc
         host_model = self.spec.load_model()
         object.__setattr__(self, "dt", self.spec.frame_skip * host_model.opt.timestep)
-        model = mjx.put_model(host_model)
-        return mjx, model, mjx.make_data(model)
+        # often first used inside a trace (a program's eval_shape): the cached model and data
+        # template must be concrete arrays, not that trace's tracers, or every later trace fails
+        with jax.ensure_compile_time_eval():
+            model = mjx.put_model(host_model)
+            return mjx, model, mjx.make_data(model)
 
     def init_state(self, qpos, qvel) -> MjxState:
         return MjxState(qpos, qvel, jnp.zeros_like(qvel))

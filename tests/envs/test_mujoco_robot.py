@@ -228,3 +228,20 @@ def test_mjx_backend_agrees_with_mujoco_batch_on_the_hopper_over_a_short_horizon
     (obs_b, rew_b), (obs_m, rew_m) = run("mujoco-batch"), run("mjx")
     np.testing.assert_allclose(obs_m, obs_b, atol=1e-3)
     np.testing.assert_allclose(rew_m, rew_b, atol=1e-3)
+
+
+def test_an_mjx_robot_first_used_inside_a_trace_caches_concrete_arrays():
+    """Training traces the env first in an eval_shape: the MJX model and data template cached
+    there must be concrete arrays, not that trace's tracers, or the next compiled program fails
+    (UnexpectedTracerError, or a program called with the wrong number of inputs)."""
+    pytest.importorskip("mujoco.mjx")
+    robot = locomotion.robot("hopper", "mjx")
+
+    def one_step(key):
+        state, _ = robot.reset(key, None)
+        return robot.step(state, jnp.full((3,), 0.3), None).observation
+
+    jax.eval_shape(one_step, jax.random.key(0))  # the first use, inside a trace
+    _, model, template = robot.backend._mjx
+    leaves = jax.tree_util.tree_leaves((model, template))
+    assert leaves and not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
