@@ -17,7 +17,8 @@ Stages, in order, each within its share of --budget (benchmarks/README.md has th
 5. seeds: seconds per iteration of the --seeds vmapped in one program against one seed.
 
 The JSON report (--out) is rewritten atomically after every measurement, so that a run cut
-off still reports what it measured. Exit status: 0 when no stage failed, 1 otherwise.
+off still reports what it measured. Exit status: 0 when no stage failed, 1 when one did, 143
+when SIGTERM (gpu_check.sh's time limit) or Ctrl-C stopped the check.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ from typing import Any, NamedTuple
 
 DEFAULT_BUDGET_S = 420.0  # with the install, gpu_check.sh fits 8 minutes on one H100
 DEFAULT_TOLERANCE = 1e-3  # MJX (float32) against C MuJoCo (float64) over 10 env steps, as the env tests
-ROBOT_FAMILIES = {"halfcheetah": "halfcheetah-motor", "hopper": "hopper-swap"}  # their training batch sizes
+# robot -> the family whose training batch (tasks x rollouts per task) stage 3 simulates
+ROBOT_FAMILIES = {"halfcheetah": "halfcheetah-motor", "hopper": "hopper-swap"}
 TRAINING_ENVS = ("halfcheetah-motor", "point-shaped", "cartpole-sensor")
 SEEDS_ENV = "halfcheetah-motor"
 VERSIONED_PACKAGES = (
@@ -132,7 +134,7 @@ def device_facts() -> dict[str, Any]:
         "gpu_name": gpus[0].device_kind if gpus else None,
         "norml": norml.__version__,
         "versions": package_versions(VERSIONED_PACKAGES),
-        # None: the backend's default (TF32 for float32 products on recent NVIDIA GPUs)
+        # None: the backend's default (on NVIDIA GPUs since Ampere, float32 products in TF32)
         "default_matmul_precision": jax.config.values.get("jax_default_matmul_precision"),
         "x64": bool(jax.config.values.get("jax_enable_x64")),
     }
@@ -163,15 +165,15 @@ def make_robot(name: str, sim_backend: str):
 def build_mjx_outside_traces(env) -> bool:
     """Build the MJX model of `env` (a robot, or an env with a `.robot`) now, outside any trace.
 
-    The MJX backend builds its model and data template on first use; when that first use is
-    inside a trace (the training program's eval_shape), the template holds that trace's tracers:
-    a compiled training program then refuses its own arguments ("compiled for N inputs but
-    called with M") and a second trace raises UnexpectedTracerError. Returns whether `env`
-    simulates on MJX.
+    norml's MJX backend (`MjxBackend._mjx`) builds its model and data template on first use; when
+    that first use is inside a trace (the training program's eval_shape), the template holds that
+    trace's tracers: the compiled training program then refuses its own arguments ("compiled for
+    N inputs but called with M") and any later trace raises UnexpectedTracerError. Returns
+    whether `env` simulates on MJX.
     """
     robot = getattr(env, "robot", env)
     backend = getattr(robot, "backend", None)
-    if getattr(backend, "name", None) != "mjx":
+    if backend is None or getattr(backend, "name", None) != "mjx":
         return False
     backend._mjx  # noqa: B018  (a cached property: evaluated here, eagerly)
     return True
@@ -257,7 +259,7 @@ def backend_agreement(robot_name: str, num_envs: int, steps: int, tolerance: flo
     }
 
 
-def time_program(program: Callable, args: tuple, repeats: int) -> dict[str, float]:
+def time_program(program: Any, args: tuple, repeats: int) -> dict[str, float]:
     """Seconds to trace and compile a jitted `program` for `args`, of its first call, and its steady
     state (the best of `repeats` later calls). Returns {compile_s, first_call_s, steady_s}."""
     import jax
@@ -324,6 +326,8 @@ class TrainingPrograms:
         key = (env, json.dumps(overrides, sort_keys=True), tuple(seeds))
         if key in self.programs:
             return self.programs[key]._replace(reused=True)
+        import jax
+
         from norml.learner import MetaLearner
         from norml.presets import resolve_config
         from norml.training.train import init_states, make_chunk_runner
@@ -332,20 +336,14 @@ class TrainingPrograms:
         learner = MetaLearner.from_config(config)
         build_mjx_outside_traces(learner.env)
         start = time.perf_counter()
-        state = jax_block(init_states(learner, seeds))
+        state = jax.block_until_ready(init_states(learner, seeds))
         init_s = time.perf_counter() - start
         start = time.perf_counter()
-        compiled = make_chunk_runner(learner, state).lower(state, config.iterations_per_call).compile()
+        runner: Any = make_chunk_runner(learner, state)  # a jax.jit function
+        compiled = runner.lower(state, config.iterations_per_call).compile()
         program = TrainingProgram(config, compiled, state, init_s, time.perf_counter() - start, False)
         self.programs[key] = program
         return program
-
-
-def jax_block(tree):
-    """`tree` once every array in it is computed (jax.block_until_ready)."""
-    import jax
-
-    return jax.block_until_ready(tree)
 
 
 def _timed_iterations(
@@ -371,9 +369,10 @@ def _timed_iterations(
 def meta_iteration_seconds(
     programs: TrainingPrograms, env: str, overrides: dict[str, Any], iterations: int, repeats: int
 ) -> dict[str, Any]:
-    """NoRML on `env` (its preset under `overrides`), one seed: compile seconds of the training
-    program (init excluded), its first call of `iterations` iterations, and the steady-state seconds
-    per iteration; env_steps_per_s counts every slot of D_train and D_test (2 M K H an iteration)."""
+    """NoRML on `env` (its preset under `overrides`), seed 0: seconds of init_states, of tracing and
+    compiling the training program, of its first call of `iterations` iterations, and the steady-state
+    seconds per iteration (the best of `repeats` later calls); env_steps_per_s counts every slot of
+    D_train and D_test, 2 M K H an iteration."""
     overrides = {**overrides, "iterations_per_call": iterations}
     program = programs.get(env, overrides, [0])
     first_call_s, per_iteration = _timed_iterations(program.compiled, program.state, iterations, repeats)
@@ -423,6 +422,7 @@ def seeds_against_one(
 class Stage:
     name: str
     share: float  # of the budget left when it starts, among the stages still to run
+    dry_share: float  # the same with --dry, where the two MJX compiles of stage 2 take the most
     run: Callable[[StageRun], dict[str, Any] | None]
     always_runs: bool = False  # runs whatever the budget (costs about a second)
 
@@ -493,18 +493,14 @@ def run_throughput(stage: StageRun) -> None:
     sizes = stage.sizes
     for backend in ("mjx", "mujoco-batch"):  # MJX first: the number this check is for
         for robot, family in ROBOT_FAMILIES.items():
-            tasks, rollouts = sizes.throughput_batch or training_batch(family)
-            stage.measure(
-                f"{robot}/{backend}",
-                functools.partial(
-                    simulation_throughput,
-                    robot,
-                    backend,
-                    tasks * rollouts,
-                    sizes.throughput_steps,
-                    sizes.throughput_repeats,
-                ),
-            )
+
+            def measurement(robot=robot, family=family, backend=backend):
+                tasks, rollouts = sizes.throughput_batch or training_batch(family)
+                return simulation_throughput(
+                    robot, backend, tasks * rollouts, sizes.throughput_steps, sizes.throughput_repeats
+                )
+
+            stage.measure(f"{robot}/{backend}", measurement)
 
 
 def training_overrides(sizes: Sizes, env: str) -> dict[str, Any]:
@@ -547,11 +543,11 @@ def run_seeds(stage: StageRun) -> None:
 
 
 STAGES = (
-    Stage("device", 0.02, run_device, always_runs=True),
-    Stage("agreement", 0.12, run_agreement),
-    Stage("throughput", 0.14, run_throughput),
-    Stage("meta_iteration", 0.42, run_meta_iteration),
-    Stage("seeds", 0.30, run_seeds),
+    Stage("device", 0.02, 0.02, run_device, always_runs=True),
+    Stage("agreement", 0.12, 0.40, run_agreement),
+    Stage("throughput", 0.14, 0.08, run_throughput),
+    Stage("meta_iteration", 0.42, 0.35, run_meta_iteration),
+    Stage("seeds", 0.30, 0.15, run_seeds),
 )
 
 
@@ -631,7 +627,8 @@ class Check:
         for index, stage in enumerate(STAGES):
             record = self.report["stages"][index]
             left = self.args.budget - self.elapsed()
-            allotment = max(0.0, left) * stage.share / sum(s.share for s in STAGES[index:])
+            shares = [s.dry_share if self.args.dry else s.share for s in STAGES[index:]]
+            allotment = max(0.0, left) * shares[0] / sum(shares)
             record["budget_s"] = allotment
             if self.no_gpu:
                 record.update(status="skipped", note="no GPU (the device stage failed)")

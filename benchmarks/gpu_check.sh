@@ -9,7 +9,8 @@
 # --skip-install), GPU_CHECK_JAX_EXTRA (default cuda12; cuda13 needs an NVIDIA driver >= 580),
 # GPU_CHECK_WHEELS (a folder of wheels: install from it alone, without a package index),
 # GPU_CHECK_TOTAL_S (default 480: the whole script's seconds; without --budget, gpu_check.py gets
-# what the install left, at most its default 420), PYTHON (default python3).
+# what the install left, at most its default 420), PYTHON (default python3). It runs in the
+# repository's root: relative paths (--out, the venv, the wheels) are relative to it.
 set -euo pipefail
 started=$SECONDS
 cd "$(dirname "$0")/.."
@@ -24,7 +25,15 @@ budget=""
 while (($#)); do
     case $1 in
         --skip-install) skip_install=1 ;;
-        --budget) args+=("$1" "$2"); budget=$2; shift ;;
+        --budget)
+            if (($# < 2)); then
+                echo "gpu_check.sh: --budget needs SECONDS" >&2
+                exit 2
+            fi
+            args+=("$1" "$2")
+            budget=$2
+            shift
+            ;;
         --budget=*) args+=("$1"); budget=${1#--budget=} ;;
         *) args+=("$1") ;;
     esac

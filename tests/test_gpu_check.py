@@ -20,6 +20,7 @@ STAGES = ["device", "agreement", "throughput", "meta_iteration", "seeds"]
 @pytest.fixture(scope="module")
 def gpu_check():
     spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "benchmarks" / "gpu_check.py")
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # its dataclasses look their module up while it loads
     spec.loader.exec_module(module)
@@ -46,7 +47,7 @@ def stages(report) -> dict[str, dict]:
 def check_every_stage_ok(report, out: Path) -> None:
     assert [stage["name"] for stage in report["stages"]] == STAGES
     assert {name: stage["status"] for name, stage in stages(report).items()} == dict.fromkeys(STAGES, "ok")
-    assert report["dry"] is True and report["complete"] is True and report["budget_s"] == 420
+    assert report["dry"] is True and report["complete"] is True and report["budget_s"] == 3600
     assert report["started_at"] <= report["finished_at"] and report["machine"]["cpu_count"] >= 1
     assert not list(out.parent.glob("*.tmp"))  # the atomic writes left no temporary file
     for stage in report["stages"]:
@@ -94,7 +95,8 @@ def check_timings_positive_and_finite(report) -> None:
 @pytest.mark.slow
 def test_dry_run_reports_every_stage_ok(gpu_check, tmp_path):
     out = tmp_path / "dry.json"
-    assert gpu_check.main(["--dry", "--out", str(out)]) == 0
+    # a generous budget: on a loaded machine (CI's workers) a stage's share must not run out
+    assert gpu_check.main(["--dry", "--budget", "3600", "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     check_every_stage_ok(report, out)
     check_mjx_agrees_with_mujoco_batch(report)
