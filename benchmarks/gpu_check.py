@@ -162,23 +162,6 @@ def make_robot(name: str, sim_backend: str):
     return locomotion.robot(name, sim_backend)
 
 
-def build_mjx_outside_traces(env) -> bool:
-    """Build the MJX model of `env` (a robot, or an env with a `.robot`) now, outside any trace.
-
-    norml's MJX backend (`MjxBackend._mjx`) builds its model and data template on first use; when
-    that first use is inside a trace (the training program's eval_shape), the template holds that
-    trace's tracers: the compiled training program then refuses its own arguments ("compiled for
-    N inputs but called with M") and any later trace raises UnexpectedTracerError. Returns
-    whether `env` simulates on MJX.
-    """
-    robot = getattr(env, "robot", env)
-    backend = getattr(robot, "backend", None)
-    if backend is None or getattr(backend, "name", None) != "mjx":
-        return False
-    backend._mjx  # noqa: B018  (a cached property: evaluated here, eagerly)
-    return True
-
-
 @functools.cache
 def simulation_program(robot) -> Callable:
     """The jitted (keys (n,), actions (steps, n, nu)) -> (initial sims, sims after each step) of `robot`.
@@ -191,8 +174,6 @@ def simulation_program(robot) -> Callable:
     import jax.numpy as jnp
 
     from norml.training.programs import compiler_options
-
-    build_mjx_outside_traces(robot)
 
     def run(keys, actions):
         state, _ = jax.vmap(robot.reset, in_axes=(0, None))(keys, None)
@@ -334,7 +315,6 @@ class TrainingPrograms:
 
         config = resolve_config(env, "norml", overrides=overrides)
         learner = MetaLearner.from_config(config)
-        build_mjx_outside_traces(learner.env)
         start = time.perf_counter()
         state = jax.block_until_ready(init_states(learner, seeds))
         init_s = time.perf_counter() - start
