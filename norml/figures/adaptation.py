@@ -106,16 +106,27 @@ def draw_adaptation(data: dict, out: Path, name: str) -> list[str]:
         for x, b in enumerate(names):
             bars_ax.scatter([x] * len(values[b]), values[b], color="k", s=8, zorder=3)
         bars_ax.set_xticks(range(len(names)), [BAR_LABELS[b] for b in names])
-        bars_ax.set_ylabel("held-out return")
-        specific = d["summary"]["specificity"]["iqm"]
+        standing = float(np.mean([r["standing_return"] for r in d["reports"]]))
+        bars_ax.axhline(standing, color="k", linestyle="--", linewidth=0.8, label="zero action (standing)")
+        bars_ax.legend(fontsize=7)
+        bars_ax.set_ylabel("held-out return (mean action)")
         bars_ax.set_title(f"{d['label']}: mean over seeds {d['seeds']} (dots: seeds)", fontsize=9)
         matrix = np.asarray(d["reports"][0]["matrix"])
+        n = matrix.shape[0]
         image = matrix_ax.imshow(matrix, cmap="viridis")
         fig.colorbar(image, ax=matrix_ax, fraction=0.046)
+        matrix_ax.set_xticks(range(n))
+        matrix_ax.set_yticks(range(n))
+        if n <= 6:  # few tasks: the numbers themselves
+            for i in range(n):
+                for j in range(n):
+                    matrix_ax.text(j, i, f"{matrix[i, j]:.0f}", ha="center", va="center", color="w", fontsize=8)
         matrix_ax.set_xlabel("acting on held-out task j")
         matrix_ax.set_ylabel("adapted on held-out task i")
+        specific = d["summary"]["specificity"]["iqm"]
         matrix_ax.set_title(f"cross-task returns, seed {d['seeds'][0]}; specificity IQM {fmt(specific, 2)}", fontsize=9)
-    fig.suptitle(f"{data['env']}: reward-free adaptation between DR and the oracles", fontsize=10)
+    bounded = any(d["bounds"] is not None for d in data["algorithms"].values())
+    fig.suptitle(f"{data['env']}: adaptation" + (" between DR and the oracles" if bounded else ""), fontsize=10)
     fig.tight_layout()
     return _save(fig, out, name)
 

@@ -111,6 +111,7 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
         "pitch",
         "film_strips",
         "rollout_counts",
+        "adaptation",
     ]  # every checkpoint-based figure says why it is missing
     summary = json.loads((out / "summary.json").read_text())["envs"]["point-shaped"]["algorithms"]["maml"]
     assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
@@ -361,7 +362,7 @@ def test_a_user_env_without_figure_kinds_gets_the_generic_figures(tmp_path, smal
     train(config, tmp_path / "runs" / "norml")
     out = tmp_path / "figs"
     result = make_figures([tmp_path / "runs"], out, rollout_counts=(1,))
-    assert set(result["figures"]) == {"learning_curves_toy-line", "rollout_counts_toy-line"}
+    assert set(result["figures"]) == {"learning_curves_toy-line", "rollout_counts_toy-line", "adaptation_toy-line"}
     for name in result["figures"]:
         assert all((out / f"{name}.{ext}").is_file() for ext in ("png", "pdf", "json"))
     assert not [p for p in out.iterdir() if p.name.startswith(("advantage_", "trajectories_", "pitch_", "film_"))]
