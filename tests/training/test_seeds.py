@@ -68,7 +68,7 @@ def test_cli_seeds_and_resume_together(tmp_path, capsys):
     assert main(["train", "--resume", str(out), "--quiet"]) == 0
     for s in (1, 2):
         assert strip((out / f"seed_{s}" / "metrics.jsonl").read_text()) == strip(full[s])
-    assert "seed 2: pre_return" in capsys.readouterr().out
+    assert "seed 2: training pre_return" in capsys.readouterr().out  # no held-out evaluation (eval_every 0)
     assert main(args) == 2  # the seed directories exist now: refused without --force
     assert "already holds a run" in capsys.readouterr().err
 
