@@ -58,6 +58,34 @@ class Env(abc.ABC):
         return f"{type(self).__name__}({self.name!r})"
 
 
+class DelegatingEnv(Env):
+    """An env built around another (`inner`), whose sizes, horizon, discount and observation
+    scale it keeps: a perturbed robot, one task of a family."""
+
+    @property
+    def inner(self) -> Env:
+        raise NotImplementedError
+
+    @property
+    def observation_size(self) -> int:  # type: ignore[override]
+        return self.inner.observation_size
+
+    @property
+    def action_size(self) -> int:  # type: ignore[override]
+        return self.inner.action_size
+
+    @property
+    def horizon(self) -> int:  # type: ignore[override]
+        return self.inner.horizon
+
+    @property
+    def discount(self) -> float:  # type: ignore[override]
+        return self.inner.discount
+
+    def normalize_observation(self, observation: Array) -> Array:
+        return self.inner.normalize_observation(observation)
+
+
 class Robot(Env):
     """An Env with one task, its own dynamics: a perturbation (norml.envs.perturbations) adds tasks.
 

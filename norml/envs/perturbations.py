@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from norml.envs.base import Env, StepResult, clip_action
+from norml.envs.base import DelegatingEnv, Env, StepResult, clip_action
 
 Array = jax.Array
 
@@ -261,7 +261,7 @@ class Compose(Perturbation):
 
 # ---------------------------------------------------------------------------- the family
 @dataclass(frozen=True, eq=True)
-class PerturbedEnv(Env):
+class PerturbedEnv(DelegatingEnv):
     """`robot` under `perturbation`: the task is the perturbation's params.
 
     The robot's step and reset get `task=None`. Held-out tasks come from `heldout_seed`, so they
@@ -274,20 +274,8 @@ class PerturbedEnv(Env):
     heldout_seed: int = 0
 
     @property
-    def observation_size(self) -> int:  # type: ignore[override]
-        return self.robot.observation_size
-
-    @property
-    def action_size(self) -> int:  # type: ignore[override]
-        return self.robot.action_size
-
-    @property
-    def horizon(self) -> int:  # type: ignore[override]
-        return self.robot.horizon
-
-    @property
-    def discount(self) -> float:  # type: ignore[override]
-        return self.robot.discount
+    def inner(self) -> Env:
+        return self.robot
 
     def sample_tasks(self, key, num_tasks):
         return self.perturbation.sample(key, num_tasks)
@@ -303,9 +291,6 @@ class PerturbedEnv(Env):
         command = self.perturbation.action(clip_action(action), task) if self.perturbation.changes_actions else action
         result = self.robot.step(state, command, None)
         return result._replace(observation=self.perturbation.observation(result.observation, task))
-
-    def normalize_observation(self, observation):
-        return self.robot.normalize_observation(observation)
 
     def __repr__(self) -> str:
         return f"PerturbedEnv({self.name!r}: {self.robot!r} under {self.perturbation!r})"

@@ -14,13 +14,13 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from norml.envs.base import Env
+from norml.envs.base import DelegatingEnv, Env
 
 tree_map = jax.tree_util.tree_map
 
 
 @dataclass(frozen=True)
-class SingleTaskEnv(Env):
+class SingleTaskEnv(DelegatingEnv):
     """`family` restricted to its held-out task `index` of `count`."""
 
     family: Env
@@ -32,24 +32,12 @@ class SingleTaskEnv(Env):
             raise ValueError(f"single task {self.index} is not one of the {self.count} held-out tasks (0-based)")
 
     @property
+    def inner(self) -> Env:
+        return self.family
+
+    @property
     def name(self) -> str:  # type: ignore[override]
         return self.family.name
-
-    @property
-    def observation_size(self) -> int:  # type: ignore[override]
-        return self.family.observation_size
-
-    @property
-    def action_size(self) -> int:  # type: ignore[override]
-        return self.family.action_size
-
-    @property
-    def horizon(self) -> int:  # type: ignore[override]
-        return self.family.horizon
-
-    @property
-    def discount(self) -> float:  # type: ignore[override]
-        return self.family.discount
 
     def task(self):
         """The one task, without a leading axis."""
@@ -71,12 +59,9 @@ class SingleTaskEnv(Env):
     def step(self, state, action, task):
         return self.family.step(state, action, task)
 
-    def normalize_observation(self, observation):
-        return self.family.normalize_observation(observation)
-
     def __getattr__(self, name: str):
         # the family's own extras (a MuJoCo family's backend, a cheetah's threads) pass through
-        if name.startswith("__") or name in ("family", "index", "count"):
+        if name.startswith("__") or name in ("family", "index", "count", "inner"):
             raise AttributeError(name)
         return getattr(self.family, name)
 
