@@ -44,6 +44,13 @@ def adaptation_data(env: str, groups: dict[str, list[Run]], seed: int) -> dict:
     adapting = adapting_groups(groups)
     dr_runs = [r for r in groups.get("dr", []) if has_checkpoint(r)]
     oracle_runs = [r for name, runs in groups.items() if name.startswith("oracle-") for r in runs if has_checkpoint(r)]
+    scored: dict[tuple[Path, int, int], dict] = {}  # the bounds' runs are scored once for all algorithms
+
+    def score(run: Run, n: int, e: int) -> dict:
+        if (run.path, n, e) not in scored:
+            scored[run.path, n, e] = heldout_returns(run.path, n, e, deterministic=True, seed=seed)
+        return scored[run.path, n, e]
+
     algorithms = {}
     for algo, runs in adapting.items():
         reports = []
@@ -52,14 +59,10 @@ def adaptation_data(env: str, groups: dict[str, list[Run]], seed: int) -> dict:
             reports.append(cross_task_run(run.path, num_tasks=n, deterministic=True, seed=seed))
         n, e = reports[0]["heldout_tasks"], reports[0]["score_episodes"]
         bounds = None
-        dr = [heldout_returns(r.path, n, e, deterministic=True, seed=seed) for r in dr_runs]
+        dr = [score(r, n, e) for r in dr_runs]
         have_oracles = {o.config.single_task for o in oracle_runs if o.config.eval_tasks == n} >= set(range(n))
         if dr and have_oracles:
-            oracles = [
-                heldout_returns(r.path, n, e, deterministic=True, seed=seed)
-                for r in oracle_runs
-                if r.config.eval_tasks == n
-            ]
+            oracles = [score(r, n, e) for r in oracle_runs if r.config.eval_tasks == n]
             bounds = [adaptation_bounds(report, dr, oracles) for report in reports]
         algorithms[algo] = {
             "label": paper_name(algo),
