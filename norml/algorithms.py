@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Algorithm:
+    """One of the five algorithms as three switches: `adapts`, `offset`, `learned_advantage`."""
+
     name: str
     paper_name: str
     adapts: bool  # takes an inner policy-gradient step (DR does not: alpha = 0)
@@ -16,6 +18,7 @@ class Algorithm:
 
     @property
     def needs_rewards_to_adapt(self) -> bool:
+        """Whether its inner step needs rewards (MAML and MAML + offset)."""
         return self.adapts and not self.learned_advantage
 
 
@@ -34,6 +37,7 @@ ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHMS)
 
 
 def get_algorithm(name: str) -> Algorithm:
+    """The algorithm named `name` (`norml`, `maml`, ...); ValueError naming the choices otherwise."""
     try:
         return ALGORITHMS[name]
     except KeyError:

@@ -28,6 +28,7 @@ class EnvKwargs(tuple):
     """
 
     def as_dict(self) -> dict[str, Any]:
+        """The options as a dict, name -> value: the factory's keyword arguments."""
         return dict(self)
 
 
@@ -37,6 +38,13 @@ def _doc(text: str, **kwargs) -> Any:
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """Everything a training run depends on: typed, frozen and validated (`from_dict`).
+
+    Each field's meaning is in its metadata (`norml train --help` lists them with their types
+    and defaults); a run's `config.json` holds the resolved config. Build one with
+    `norml.presets.resolve_config`, which applies the env's defaults and the presets.
+    """
+
     # what to train
     env: str = _doc(
         "environment name (a registered name, or MODULE:NAME to import MODULE first)", default="point-shaped"
@@ -108,6 +116,7 @@ class TrainConfig:
     iterations_per_call: int = _doc("iterations per compiled call (logging granularity)", default=10)
 
     def replace(self, **changes) -> TrainConfig:
+        """A copy with the fields `changes` replaced (not validated: `from_dict(c.to_dict())` does that)."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -270,6 +279,7 @@ def _coerce(tp, value):
 
 
 def apply_overrides(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    """`config` with the fields `overrides` (name -> a value or its text), each coerced to its field's type."""
     return config.replace(**{k: coerce(k, v) for k, v in overrides.items()})
 
 

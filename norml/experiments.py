@@ -29,6 +29,8 @@ ALL = ALGORITHM_NAMES
 
 @dataclass(frozen=True)
 class Experiment:
+    """The trainings behind one paper figure or family: an env, its algorithms, seeds and oracles."""
+
     name: str
     figure: str  # what of the paper it reproduces
     env: str

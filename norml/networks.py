@@ -35,7 +35,11 @@ ACTIVATIONS = {
 
 
 def init_mlp(key: jax.Array, sizes: Sequence[int], init_std: float) -> list[dict]:
-    """Dense layers `sizes[0] -> ... -> sizes[-1]`: truncated-normal weights, zero biases."""
+    """Dense layers `sizes[0] -> ... -> sizes[-1]`: truncated-normal weights, zero biases.
+
+    Returns one dict per layer: `w` `[n_in, n_out]` (truncated at 2 std, times `init_std`) and
+    `b` `[n_out]`.
+    """
     layers = []
     layer_keys = jax.random.split(key, len(sizes) - 1)
     for layer_key, (n_in, n_out) in zip(layer_keys, itertools.pairwise(sizes), strict=True):
@@ -45,7 +49,7 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], init_std: float) -> list[dict
 
 
 def apply_mlp(layers: list[dict], x: jax.Array, activation: str) -> jax.Array:
-    """Hidden layers use `activation`; the output layer is linear."""
+    """`x` `[..., sizes[0]]` -> `[..., sizes[-1]]`; hidden layers use `activation`, the output layer is linear."""
     act = ACTIVATIONS[activation]
     lead = x.shape[:-1]
     x = x.reshape(-1, x.shape[-1])  # 2-D matmuls: XLA's CPU dots need no layout transposes then
@@ -84,19 +88,23 @@ class GaussianPolicy:
         }
 
     def mean(self, params: Params, observation: jax.Array) -> jax.Array:
+        """mu_theta(s): physical observations `[..., obs]` -> mean actions `[..., act]`."""
         mean = apply_mlp(params["mean"], _preprocessed(self.preprocess, observation), self.activation)
         return jnp.tanh(mean) if self.mean_squash == "tanh" else mean
 
     def log_std(self, params: Params) -> jax.Array:
+        """The log-stds `[act]` (a shared scalar broadcast to every action dimension)."""
         return jnp.broadcast_to(params["log_std"], (self.action_size,))
 
     def sample(self, params: Params, observation: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """An action for `observation` and its log-probability."""
+        """A sampled action `[..., act]` for `observation` `[..., obs]`, and its log-probability `[...]`."""
         noise = jax.random.normal(key, (*observation.shape[:-1], self.action_size), observation.dtype)
         return self.act_with_noise(params, observation, noise)
 
     def act_with_noise(self, params: Params, observation: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """mean + std * noise for standard-normal `noise`, and its log-probability.
+        """mean + std * noise for standard-normal `noise` `[..., act]`, and its log-probability `[...]`.
+
+        `observation` is `[..., obs]`; the action is `[..., act]`, unclipped.
 
         With the parameters bound (`functools.partial(policy.act_with_noise, params)`) this is
         the policy callable `act(observation, noise)` that `norml.rollouts` unrolls.
@@ -108,6 +116,7 @@ class GaussianPolicy:
         return action, log_prob
 
     def log_prob(self, params: Params, observation: jax.Array, action: jax.Array) -> jax.Array:
+        """log pi_theta(a|s): `observation` `[..., obs]` and `action` `[..., act]` -> `[...]`."""
         mean = self.mean(params, observation)
         log_std = self.log_std(params)
         z = (action - mean) * jnp.exp(-log_std)
@@ -132,11 +141,14 @@ class AdvantageNetwork:
         return 2 * self.observation_size + self.action_size
 
     def init(self, key: jax.Array) -> Params:
+        """psi: the MLP `input_size -> hidden -> 1` (`init_mlp`'s list of layers)."""
         return init_mlp(key, (self.input_size, *self.hidden, 1), self.init_std)
 
     def __call__(
         self, params: Params, observation: jax.Array, action: jax.Array, next_observation: jax.Array
     ) -> jax.Array:
+        """A_psi(s, a, s'): `observation` and `next_observation` `[..., obs]` (physical units),
+        `action` `[..., act]` -> the advantages `[...]`."""
         x = _preprocessed(self.preprocess, observation)
         x_next = _preprocessed(self.preprocess, next_observation)
         inputs = jnp.concatenate([x_next, x, action], axis=-1)

@@ -75,6 +75,7 @@ def is_writer() -> bool:
 
 
 def multi_process() -> bool:
+    """Whether this process is one of several (`jax.distributed`)."""
     return jax.process_count() > 1
 
 

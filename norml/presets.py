@@ -86,7 +86,7 @@ ALGORITHM_DEFAULTS: dict[str, dict[str, Any]] = {"dr": _DR}
 # per iteration, which 2 CPU cores need for a run within minutes), else each algorithm's defaults
 # (alpha 0.1 fixed, beta 1e-3, log-std 0, 2x50 tanh policy, 2x50 ReLU A_psi). Checked on seed 100
 # only (hopper-swap and hopper-sensor, 150 iterations) before the reported runs, `norml experiment
-# FAMILY` (seeds 0-2, 100 iterations; README "The MuJoCo families"). The ant alone starts at
+# FAMILY` (seeds 0-2, 100 iterations; docs/environments.md, "The MuJoCo families"). The ant alone starts at
 # log-std -1: with std 1 its 8 actuators' control cost (0.5 |a|^2 a step) outweighs the healthy
 # reward, and NoRML's returns stayed negative (seed 0: pre -54, post -46 at iteration 100); at
 # log-std -1 they are positive from the start (seed 100: pre 86, post 102 at iteration 40).
@@ -146,6 +146,7 @@ NETWORKS: dict[str, dict[str, dict[str, Any]]] = {
 
 
 def preset_names() -> list[str]:
+    """Every preset as "ENV/ALGO"."""
     return [f"{env}/{algo}" for env, algo in PRESETS]
 
 

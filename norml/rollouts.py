@@ -41,6 +41,9 @@ class Transitions(NamedTuple):
 
 
 class Batch(NamedTuple):
+    """Sampled episodes: the transitions and what training also sees; every array `[..., H, ...]`
+    (`[K, H, ...]` from `rollout_task`, `[M, K, H, ...]` from `rollout_tasks`)."""
+
     transitions: Transitions
     rewards: jax.Array  # [..., H], zero where not valid
     terminated: jax.Array  # [..., H] bool: true episode end at this step (not truncation)
@@ -49,6 +52,7 @@ class Batch(NamedTuple):
 
     @property
     def valid(self) -> jax.Array:
+        """The validity mask `[..., H]` of the transitions."""
         return self.transitions.valid
 
 

@@ -253,10 +253,12 @@ def metrics_for_resume(out: str | Path, iteration: int, cut: bool = True) -> lis
 
 # ---------------------------------------------------------------------------------- checkpoints
 def step_name(iteration: int) -> str:
+    """The checkpoint folder name of `iteration`: `step_000100`."""
     return f"{STEP_PREFIX}{iteration:06d}"
 
 
 def checkpoints_dir(path: str | Path) -> Path:
+    """A run directory's `checkpoints/` folder."""
     return Path(path) / CHECKPOINTS
 
 

@@ -31,12 +31,14 @@ SOLVE_THRESHOLDS = {
 
 
 def fmt(x, digits: int = 3) -> str:
+    """`x` with `digits` decimals; "n/a" for None or a non-finite float."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     return f"{x:.{digits}f}"
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    """The lines of a markdown table: the header, its rule and one line per row of cells."""
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
 
 

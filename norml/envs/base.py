@@ -18,6 +18,8 @@ EnvState = Any  # a pytree of arrays
 
 
 class StepResult(NamedTuple):
+    """What `Env.step` returns for one transition of one episode (shapes without batch axes)."""
+
     state: EnvState
     observation: Array  # physical units, before any network scaling
     reward: Array  # scalar
@@ -36,23 +38,28 @@ class Env(abc.ABC):
 
     @abc.abstractmethod
     def sample_tasks(self, key: Array, num_tasks: int) -> Task:
-        """`num_tasks` training tasks drawn from the task distribution."""
+        """`num_tasks` training tasks drawn from the task distribution: a pytree whose every leaf
+        has the leading axis `num_tasks` (`[M]`, `[M, d]`, ...)."""
 
     @abc.abstractmethod
     def heldout_tasks(self, num_tasks: int) -> Task:
-        """A fixed, seeded set of evaluation tasks (independent of any training key)."""
+        """A fixed, seeded set of evaluation tasks (independent of any training key), shaped as
+        `sample_tasks`' (leading axis `num_tasks`)."""
 
     @abc.abstractmethod
     def reset(self, key: Array, task: Task) -> tuple[EnvState, Array]:
-        """Initial state and observation of one episode."""
+        """Initial state and observation `[obs]` (physical units) of one episode; `task` is one
+        task (the pytree without its leading axis)."""
 
     @abc.abstractmethod
     def step(self, state: EnvState, action: Array, task: Task) -> StepResult:
-        """One transition. `action` is the policy's raw sample; the env clips and scales it."""
+        """One transition of one episode under one task. `action` `[act]` is the policy's raw
+        sample; the env clips and scales it. The result's `reward` and `terminated` are scalars."""
 
     @abc.abstractmethod
     def normalize_observation(self, observation: Array) -> Array:
-        """Map a physical observation onto the scale the networks see (about [-1, 1])."""
+        """Map physical observations `[..., obs]` onto the scale the networks see (about [-1, 1]),
+        shape unchanged."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
@@ -83,6 +90,7 @@ class DelegatingEnv(Env):
         return self.inner.discount
 
     def normalize_observation(self, observation: Array) -> Array:
+        """The inner env's scaling: `[..., obs]` -> `[..., obs]`."""
         return self.inner.normalize_observation(observation)
 
 
@@ -93,13 +101,15 @@ class Robot(Env):
     """
 
     def sample_tasks(self, key: Array, num_tasks: int) -> Task:
+        """Empty tasks: `[num_tasks, 0]` zeros."""
         del key
         return jnp.zeros((num_tasks, 0))
 
     def heldout_tasks(self, num_tasks: int) -> Task:
+        """Empty tasks: `[num_tasks, 0]` zeros."""
         return jnp.zeros((num_tasks, 0))
 
 
 def clip_action(action: Array) -> Array:
-    """The policy's action space is [-1, 1]^d; the stored action stays unclipped."""
+    """`action` `[..., act]` clipped to the policy's action space [-1, 1]^d (the stored action stays unclipped)."""
     return jnp.clip(action, -1.0, 1.0)

@@ -45,11 +45,16 @@ ANGLE = 2  # the pole angle's index in the observation
 
 
 class CartpoleState(NamedTuple):
+    """The cartpole's true state `physics` `[4]`: x, x_dot, theta, theta_dot."""
+
     physics: jax.Array  # (4,): x, x_dot, theta (true), theta_dot
 
 
 def dynamics(physics: jax.Array, force: jax.Array) -> jax.Array:
-    """One explicit-Euler step of gym's CartPole equations (positions advance on old velocities)."""
+    """One explicit-Euler step of gym's CartPole equations (positions advance on old velocities).
+
+    `physics` `[4]` (x, x_dot, theta, theta_dot) and the scalar `force` in N -> the next `[4]`.
+    """
     x, x_dot, theta, theta_dot = physics[0], physics[1], physics[2], physics[3]
     total_mass = CART_MASS + POLE_MASS
     pole_mass_length = POLE_MASS * HALF_LENGTH
@@ -61,6 +66,7 @@ def dynamics(physics: jax.Array, force: jax.Array) -> jax.Array:
 
 
 def failed(physics: jax.Array) -> jax.Array:
+    """Whether the state `[4]` is past |x| >= 2.4 or |theta| >= 12 degrees: a bool scalar."""
     return (jnp.abs(physics[0]) >= X_LIMIT) | (jnp.abs(physics[2]) >= THETA_LIMIT)
 
 
@@ -79,6 +85,7 @@ class CartpoleEnv(Robot):
     discount = 0.97
 
     def reset(self, key, task):
+        """A start from U(-0.05, 0.05)^4: `(state, observation [4])`, the observation the true state."""
         del task
         physics = jax.random.uniform(key, (4,), minval=-RESET_RANGE, maxval=RESET_RANGE)
         return CartpoleState(physics), physics
@@ -89,6 +96,7 @@ class CartpoleEnv(Robot):
         return CartpoleState(physics), physics
 
     def step(self, state, action, task):
+        """Push with 10 * clip(action[0], -1, 1) N (`action` `[1]`); reward 1 while alive; `info` has `x`, `theta`."""
         del task
         force = FORCE_MAG * clip_action(jnp.reshape(action, (-1,))[0])
         physics = dynamics(state.physics, force)
@@ -98,6 +106,7 @@ class CartpoleEnv(Robot):
         return StepResult(CartpoleState(physics), physics, reward, terminated, info)
 
     def normalize_observation(self, observation):
+        """`[..., 4]` -> `[..., 4]`: (x/2.4, x_dot/2, theta/12 deg, theta_dot/3), or the reference's inputs."""
         x, x_dot, angle, theta_dot = (observation[..., i] for i in range(4))
         if self.reference_observation:
             # the reference's gym range normalization: x over [-4.8, 4.8], the angle over

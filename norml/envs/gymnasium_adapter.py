@@ -66,6 +66,7 @@ class _MujocoDrawer:
         return self.frames.frame(qpos, qvel)
 
     def close(self) -> None:
+        """Free the renderer, if one was opened."""
         if self.frames is not None:
             self.frames.close()
             self.frames = None
@@ -117,6 +118,7 @@ class FunctionalGymEnv(_JaxTaskEnv):
         return self._drawer(state)
 
     def close(self):
+        """Free the drawer's renderer, if it has one."""
         closer = getattr(self._drawer, "close", None)
         if closer is not None:
             closer()

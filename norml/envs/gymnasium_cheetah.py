@@ -65,6 +65,7 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         return out
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Gymnasium's reset: `(observation (14,), info)`; `options={"qpos": (9,), "qvel": (9,)}` sets the state."""
         super().reset(seed=seed)
         options = options or {}
         qpos = self._vector(options, "qpos", self.model.nq)
@@ -82,6 +83,8 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         return self._observe(), self._info()
 
     def step(self, action):
+        """Gymnasium's step for `action` (6,) in [-1, 1] (clipped): `(observation (14,), reward, terminated,
+        truncated, info)`, `info` with the pitch, the forward velocity and the position."""
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         a = np.clip(np.asarray(action, np.float64).reshape(hc.NU), -1.0, 1.0)
@@ -105,6 +108,7 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         return self._frames.frame_of(self.data)
 
     def close(self):
+        """Free the renderer, if one was opened."""
         if self._frames is not None:
             self._frames.close()
             self._frames = None

@@ -106,6 +106,8 @@ def numpy_to_f64_bits(x) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- backends
 class SimOutput(NamedTuple):
+    """What a backend's `step` returns for one simulation."""
+
     state: Any  # the backend's simulator state (a pytree)
     qpos_before: jax.Array  # (nq,) float32, before the step
     qpos: jax.Array  # (nq,) float32
@@ -314,8 +316,10 @@ class MujocoBatchBackend:
 
 
 class MjxState(NamedTuple):
-    qpos: jax.Array
-    qvel: jax.Array
+    """MJX's simulator state of one simulation."""
+
+    qpos: jax.Array  # (nq,)
+    qvel: jax.Array  # (nv,)
     qacc_warmstart: jax.Array  # the solver's initial guess, carried as C MuJoCo does
 
 
@@ -347,6 +351,7 @@ class MjxBackend:
             return mjx, model, mjx.make_data(model)
 
     def init_state(self, qpos, qvel) -> MjxState:
+        """The state at qpos (nq,), qvel (nv,), with a zero warm start."""
         return MjxState(qpos, qvel, jnp.zeros_like(qvel))
 
     def _data(self, state: MjxState, ctrl=None):
@@ -361,6 +366,7 @@ class MjxBackend:
         return tuple(getattr(data, name).astype(jnp.float32) for name in self.spec.fields)
 
     def step(self, state: MjxState, ctrl, done) -> SimOutput:
+        """One env step (frame_skip MJX steps) of one simulation: ctrl (nu,); `done` is unused."""
         del done  # vectorized: finished episodes are stepped and masked by the rollout
         mjx, model, _ = self._mjx
         data = jax.lax.fori_loop(0, self.spec.frame_skip, lambda _, d: mjx.step(model, d), self._data(state, ctrl))
@@ -369,6 +375,7 @@ class MjxBackend:
         return SimOutput(new, state.qpos, data.qpos, data.qvel, rate, self._fields(data))
 
     def forward(self, state: MjxState) -> tuple[jax.Array, ...]:
+        """The spec's fields at `state` (after mjx.forward): the values before the first step."""
         if not self.spec.fields:
             return ()
         mjx, model, _ = self._mjx

@@ -84,6 +84,7 @@ class RobotSpec:
 
     @property
     def xml_path(self) -> str:
+        """The MJCF path (`xml`, called if it is a function)."""
         return self.xml if isinstance(self.xml, str) else self.xml()
 
     def load_model(self) -> Any:
@@ -142,6 +143,8 @@ def UniformNoise(scale: float) -> ResetNoise:  # noqa: N802
 
 # ---------------------------------------------------------------------------- the robot
 class RobotState(NamedTuple):
+    """A MujocoRobot's env state: the simulator's state, whether the episode ended, the spec's fields."""
+
     sim: Any  # the backend's simulator state
     done: Array  # bool: the episode has terminated; the state is then absorbing
     fields: tuple[Array, ...] = ()  # the spec's MjData fields at this state (what the next step sees as before)
@@ -226,8 +229,9 @@ class MujocoRobot(Robot):
 
     @property
     def dt(self) -> float:
+        """Seconds per env step: frame_skip * the model's timestep."""
         return self.spec.frame_skip * self.spec.load_model().opt.timestep
 
     def normalize_observation(self, observation):
-        # identity: MuJoCo observations are unbounded (no range to scale by)
+        """The identity on `[..., obs]`: MuJoCo observations are unbounded (no range to scale by)."""
         return observation

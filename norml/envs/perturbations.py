@@ -60,6 +60,8 @@ class Perturbation(abc.ABC):
 
 # ---------------------------------------------------------------------------- action maps
 class RotationParams(NamedTuple):
+    """An ActionRotation task: `rotation` `[]` (one task) or `[M]` (a batch), in radians."""
+
     rotation: Array  # radians
 
 
@@ -72,9 +74,11 @@ class ActionRotation(Perturbation):
     high: float = 2 * math.pi
 
     def sample(self, key, num_tasks):
+        """`num_tasks` angles from U(low, high): `RotationParams` with `rotation` `[num_tasks]`."""
         return RotationParams(jax.random.uniform(key, (num_tasks,), minval=self.low, maxval=self.high))
 
     def action(self, action, params):
+        """`action` `[act]` with its dims (i, j) rotated by `params.rotation` (one task's scalar)."""
         i, j = self.dims
         c, s = jnp.cos(params.rotation), jnp.sin(params.rotation)
         if action.shape[-1] == 2 and (i, j) == (0, 1):
@@ -84,6 +88,8 @@ class ActionRotation(Perturbation):
 
 
 class LinearMapParams(NamedTuple):
+    """An ActionLinearMap task: `matrix` `[act, act]` (one task) or `[M, act, act]`."""
+
     matrix: Array  # [action_size, action_size]: command = matrix @ action
 
 
@@ -95,14 +101,18 @@ class ActionLinearMap(Perturbation):
     scale: float = 0.3
 
     def sample(self, key, num_tasks):
+        """`num_tasks` matrices I + scale N(0, 1): `LinearMapParams` with `matrix` `[num_tasks, act, act]`."""
         noise = jax.random.normal(key, (num_tasks, self.action_size, self.action_size))
         return LinearMapParams(jnp.eye(self.action_size) + self.scale * noise)
 
     def action(self, action, params):
+        """`params.matrix @ action`: `[act]` -> `[act]`."""
         return params.matrix @ action
 
 
 class PermutationParams(NamedTuple):
+    """An ActuatorPermutation task: `swap` `[]` (one task) or `[M]`, 1.0 = swapped."""
+
     swap: Array  # 1.0 where the task exchanges the pairs' actuators, 0.0 where not
 
 
@@ -117,6 +127,7 @@ class ActuatorPermutation(Perturbation):
     pairs: tuple[tuple[int, int], ...] = ((0, 3),)
 
     def sample(self, key, num_tasks):
+        """`num_tasks` training tasks, half of them swapped: `PermutationParams` with `swap` `[num_tasks]`."""
         order_key, odd_key = jax.random.split(key)
         half = num_tasks // 2
         swap = jnp.concatenate([jnp.ones(half), jnp.zeros(half)])
@@ -125,22 +136,27 @@ class ActuatorPermutation(Perturbation):
         return PermutationParams(jax.random.permutation(order_key, swap))
 
     def heldout(self, key, num_tasks):
+        """Held-out tasks alternating normal, swapped, ...: `swap` `[num_tasks]` (the key is unused)."""
         del key  # there are only two tasks
         return PermutationParams((jnp.arange(num_tasks) % 2).astype(jnp.float32))
 
     def permutation(self, size: int) -> np.ndarray:
+        """The index order `[size]` that exchanges every pair of `pairs`."""
         order = np.arange(size)
         for i, j in self.pairs:
             order[i], order[j] = order[j], order[i]
         return order
 
     def action(self, action, params):
+        """`action` `[..., act]` with the pairs exchanged where `params.swap` is 1 (jax or numpy arrays)."""
         xp = jnp if isinstance(action, jax.Array) else np
         swapped = action[..., self.permutation(action.shape[-1])]
         return xp.where(xp.asarray(params.swap, bool)[..., None], swapped, action)
 
 
 class GainParams(NamedTuple):
+    """An ActuatorGain task: `gain` `[act]` (one task) or `[M, act]`."""
+
     gain: Array  # [action_size]: command_k = gain_k * a_k
 
 
@@ -154,16 +170,20 @@ class ActuatorGain(Perturbation):
     flip: float = 0.0
 
     def sample(self, key, num_tasks):
+        """`num_tasks` gain vectors: `GainParams` with `gain` `[num_tasks, act]`, negative where flipped."""
         gain_key, sign_key = jax.random.split(key)
         gain = jax.random.uniform(gain_key, (num_tasks, self.action_size), minval=self.low, maxval=self.high)
         flipped = jax.random.bernoulli(sign_key, self.flip, (num_tasks, self.action_size))
         return GainParams(jnp.where(flipped, -gain, gain))
 
     def action(self, action, params):
+        """`params.gain * action`: `[act]` -> `[act]`."""
         return params.gain * action
 
 
 class SignParams(NamedTuple):
+    """An ActuatorSigns task: `signs` `[act]` (one task) or `[M, act]`, each +1 or -1."""
+
     signs: Array  # [action_size]: +1 where the actuator is wired as labeled, -1 where reversed
 
 
@@ -197,6 +217,7 @@ class ActuatorSigns(Perturbation):
         return jnp.asarray(self.patterns, jnp.float32)
 
     def sample(self, key, num_tasks):
+        """`num_tasks` training tasks, the patterns equally often: `SignParams` with `signs` `[num_tasks, act]`."""
         order_key, rest_key = jax.random.split(key)
         count = len(self.patterns)
         cycled = jnp.arange(num_tasks - num_tasks % count) % count
@@ -205,15 +226,19 @@ class ActuatorSigns(Perturbation):
         return SignParams(self._table()[index])
 
     def heldout(self, key, num_tasks):
+        """The patterns in order, cycling: `SignParams` with `signs` `[num_tasks, act]` (the key is unused)."""
         del key  # the patterns in order, so that each held-out task is known
         return SignParams(self._table()[jnp.arange(num_tasks) % len(self.patterns)])
 
     def action(self, action, params):
+        """`params.signs * action`: `[act]` -> `[act]`."""
         return params.signs * action
 
 
 # ---------------------------------------------------------------------------- sensors
 class BiasParams(NamedTuple):
+    """An ObservationBias task: `bias` `[]` (one task) or `[M]`, in the observation entry's units."""
+
     bias: Array  # added to the reading of observation entry `index`
 
 
@@ -225,9 +250,11 @@ class ObservationBias(Perturbation):
     max_bias: float
 
     def sample(self, key, num_tasks):
+        """`num_tasks` biases from U(-max_bias, max_bias): `BiasParams` with `bias` `[num_tasks]`."""
         return BiasParams(jax.random.uniform(key, (num_tasks,), minval=-self.max_bias, maxval=self.max_bias))
 
     def observation(self, observation, params):
+        """`observation` `[..., obs]` with `params.bias` added to entry `index`."""
         return observation.at[..., self.index].add(params.bias)
 
 
@@ -239,17 +266,21 @@ class Compose(Perturbation):
     parts: tuple[Perturbation, ...]
 
     def sample(self, key, num_tasks):
+        """The tuple of every part's `sample`, part i from `fold_in(key, i)`; each with a leading axis `num_tasks`."""
         return tuple(p.sample(jax.random.fold_in(key, i), num_tasks) for i, p in enumerate(self.parts))
 
     def heldout(self, key, num_tasks):
+        """The tuple of every part's `heldout`, part i from `fold_in(key, i)`."""
         return tuple(p.heldout(jax.random.fold_in(key, i), num_tasks) for i, p in enumerate(self.parts))
 
     def action(self, action, params):
+        """Every part's `action` in order: `[act]` -> `[act]`."""
         for part, part_params in zip(self.parts, params, strict=True):
             action = part.action(action, part_params)
         return action
 
     def observation(self, observation, params):
+        """Every part's `observation` in order: `[..., obs]` -> `[..., obs]`."""
         for part, part_params in zip(self.parts, params, strict=True):
             observation = part.observation(observation, part_params)
         return observation
@@ -278,16 +309,20 @@ class PerturbedEnv(DelegatingEnv):
         return self.robot
 
     def sample_tasks(self, key, num_tasks):
+        """The perturbation's `sample`: a params pytree with a leading axis `num_tasks`."""
         return self.perturbation.sample(key, num_tasks)
 
     def heldout_tasks(self, num_tasks):
+        """The perturbation's `heldout` from `jax.random.key(heldout_seed)`: leading axis `num_tasks`."""
         return self.perturbation.heldout(jax.random.key(self.heldout_seed), num_tasks)
 
     def reset(self, key, task):
+        """The robot's `(state, observation [obs])`, the observation as the perturbed sensors report it."""
         state, observation = self.robot.reset(key, None)
         return state, self.perturbation.observation(observation, task)
 
     def step(self, state, action, task):
+        """The robot's step on the perturbed command for the raw `action` `[act]` (clipped to [-1, 1] first)."""
         command = self.perturbation.action(clip_action(action), task) if self.perturbation.changes_actions else action
         result = self.robot.step(state, command, None)
         return result._replace(observation=self.perturbation.observation(result.observation, task))

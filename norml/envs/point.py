@@ -30,10 +30,13 @@ PointTask = RotationParams  # the task: the action rotation in radians
 
 
 class PointState(NamedTuple):
+    """The point's state: its `position` `[2]`."""
+
     position: jax.Array  # (2,)
 
 
 def rotate(vector: jax.Array, angle: jax.Array) -> jax.Array:
+    """`vector` `[2]` rotated by `angle` (a scalar, radians)."""
     return ActionRotation().action(vector, RotationParams(angle))
 
 
@@ -60,11 +63,13 @@ class PointMassEnv(Robot):
         return 100 if self.sparse else 10
 
     def reset(self, key, task):
+        """`(state, observation)` at the origin: the observation is the position `[2]`."""
         del key, task  # the start is deterministic
         position = jnp.zeros(2)
         return PointState(position), position
 
     def step(self, state, action, task):
+        """Move by `action` `[2]` (clipped to the bound, if any) within [-2, 2]^2; observation: the position `[2]`."""
         del task
         move = action if self.action_bound is None else jnp.clip(action, -self.action_bound, self.action_bound)
         position = jnp.clip(state.position + move, -BOUND, BOUND)
@@ -78,6 +83,7 @@ class PointMassEnv(Robot):
         return StepResult(PointState(position), position, reward, terminated)
 
     def normalize_observation(self, observation):
+        """Positions `[..., 2]` divided by the bound 2."""
         return observation / BOUND
 
 

@@ -92,6 +92,7 @@ class MujocoFrames:
         self.camera.azimuth = 90.0  # from the side: the robots walk along +x
 
     def frame(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> np.ndarray:
+        """The frame `(height, width, 3)` uint8 of the state qpos (nq,), qvel (nv,) (default zeros)."""
         self.data.qpos[:] = np.asarray(qpos, np.float64)
         self.data.qvel[:] = 0.0 if qvel is None else np.asarray(qvel, np.float64)
         self._mujoco.mj_forward(self.model, self.data)
@@ -103,6 +104,7 @@ class MujocoFrames:
         return np.array(self._renderer.render(), np.uint8)
 
     def close(self) -> None:
+        """Free the renderer's OpenGL context."""
         self._renderer.close()
 
 

@@ -47,16 +47,20 @@ class SingleTaskEnv(DelegatingEnv):
         return tree_map(lambda x: jnp.broadcast_to(x, (num_tasks, *x.shape)), self.task())
 
     def sample_tasks(self, key, num_tasks):
+        """The one task `num_tasks` times: every leaf `[num_tasks, ...]`."""
         del key
         return self._repeated(num_tasks)
 
     def heldout_tasks(self, num_tasks):
+        """The one task `num_tasks` times: every leaf `[num_tasks, ...]`."""
         return self._repeated(num_tasks)
 
     def reset(self, key, task):
+        """The family's `reset`: `(state, observation [obs])`."""
         return self.family.reset(key, task)
 
     def step(self, state, action, task):
+        """The family's `step` for `action` `[act]`."""
         return self.family.step(state, action, task)
 
     def __getattr__(self, name: str):

@@ -96,6 +96,8 @@ def _bar_values(d: dict) -> dict[str, list[float]]:
 
 
 def draw_adaptation(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the bars and the cross-task matrix of every algorithm in `data` (`adaptation_data`) as
+    `out/name.png` and `.pdf`; returns the file names."""
     from norml.figures.plots import _pyplot, _save
 
     plt = _pyplot()
@@ -142,6 +144,7 @@ def _interval_text(entry: dict) -> str:
 
 
 def adaptation_lines(data: dict, name: str) -> list[str]:
+    """The report.md section of the adaptation figure `name`: its numbers as markdown lines."""
     lines = [f"### {data['env']}", "", f"![{name}]({name}.png) (data: `{name}.json`)", ""]
     lines += [
         "Specificity: mean diagonal - mean off-diagonal of the cross-task matrix (adapt from task i's "

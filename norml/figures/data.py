@@ -74,6 +74,7 @@ class Learners:
         self._cache: dict[Any, Any] = {}
 
     def get(self, config: TrainConfig, name: Hashable, build: Callable[[Any], Any] | None):
+        """`build(learner)` for the learner of `config` (any seed), cached under `name`; None: the learner."""
         from norml.learner import MetaLearner
 
         key = (config.replace(seed=0), name)
@@ -86,6 +87,7 @@ class Learners:
         return self._cache[key]
 
     def learner(self, config: TrainConfig):
+        """The MetaLearner of `config` (cached for every seed)."""
         return self.get(config, None, None)
 
 

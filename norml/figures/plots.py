@@ -48,6 +48,7 @@ def _save(fig, out: Path, name: str) -> list[str]:
 
 
 def draw_learning_curves(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the learning curves of `learning_curve_data` as `out/name.png` and `.pdf`; returns the file names."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for algo, d in data["algorithms"].items():
@@ -65,6 +66,7 @@ def draw_learning_curves(data: dict, out: Path, name: str) -> list[str]:
 
 
 def draw_advantage(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the learned advantages of `advantage_data` as `out/name.png` and `.pdf`; returns the file names."""
     plt = _pyplot()
     runs_data, env = data["runs"], data["env"]
     n = len(runs_data)
@@ -104,6 +106,7 @@ def draw_advantage(data: dict, out: Path, name: str) -> list[str]:
 
 
 def draw_trajectories(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the trajectories of `trajectory_data` as `out/name.png` and `.pdf`; returns the file names."""
     plt = _pyplot()
     runs_data, env = data["runs"], data["env"]
     from norml.envs.point import BOUND, GOAL
@@ -131,6 +134,7 @@ def draw_trajectories(data: dict, out: Path, name: str) -> list[str]:
 
 
 def draw_pitch(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the pitch histograms of `pitch_data` as `out/name.png` and `.pdf`; returns the file names."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     edges = np.asarray(data["bin_edges"])
@@ -147,6 +151,7 @@ def draw_pitch(data: dict, out: Path, name: str) -> list[str]:
 
 
 def draw_rollout_counts(data: dict, out: Path, name: str) -> list[str]:
+    """Draw the returns against K of `rollout_count_data` as `out/name.png` and `.pdf`; returns the file names."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4))
     x = np.asarray(data["rollout_counts"])

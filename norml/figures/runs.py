@@ -23,6 +23,8 @@ class FiguresError(NormlError, ValueError):
 
 @dataclass
 class Run:
+    """A run directory as the figures read it: its path, its config and its metric rows."""
+
     path: Path
     config: TrainConfig
     metrics: list[dict] = field(default_factory=list)
@@ -51,6 +53,7 @@ class Run:
 
 
 def paper_name(algo: str) -> str:
+    """The paper's name of `algo` ("NoRML w/o offset" for `maml-laf`); other names unchanged."""
     return ALGORITHMS[algo].paper_name if algo in ALGORITHMS else algo
 
 
@@ -141,6 +144,7 @@ def load_checkpoint(run: Run, step: int | None = None):
 
 
 def has_checkpoint(run: Run) -> bool:
+    """Whether the run directory holds a checkpoint."""
     return run_dir.has_checkpoint(run.path)
 
 

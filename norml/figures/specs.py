@@ -63,6 +63,7 @@ def figure_kinds(env: str) -> frozenset[str]:
 
 
 def applies(spec: FigureSpec, kinds: frozenset[str]) -> bool:
+    """Whether figure `spec` applies to an env with the figure `kinds` (every env gets those of kind None)."""
     return spec.kind is None or spec.kind in kinds
 
 

@@ -38,9 +38,9 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     """x = a^-1 b for a symmetric positive definite a [n, n], b [n], by Cholesky in plain JAX ops.
 
     Not jnp.linalg.solve: jaxlib >= 0.10's batched LAPACK kernels wait on sub-tasks in XLA's CPU
-    thread pool from inside that pool, which deadlocked a vmapped training program on 2 cores
+    thread pool from inside that pool, which can deadlock a vmapped training program on 2 cores
     (upstream: jax-ml/jax#36927). Float32 is accurate enough here: against a float64 lstsq
-    reference the meta-gradient's cosine stayed >= 0.999 on point-sparse, cartpole and cheetah
+    reference the meta-gradient's cosine is >= 0.999 on point-sparse, cartpole and cheetah
     batches with Gram condition numbers up to 1e21 (scripts/diagnose_checkpoint.py). A matrix
     that is not positive definite in float32 gives NaN (the caller retries).
     """
@@ -70,6 +70,9 @@ def fit_linear_baseline(
     features: jax.Array, targets: jax.Array, valid: jax.Array, ridge: float, whiten_targets: bool = False
 ) -> jax.Array:
     """Ridge regression of `targets` on `features` over the valid steps; returns predictions.
+
+    `features` `[K, H, f]`, `targets` and `valid` `[K, H]`; returns the predictions `[K, H]`,
+    zero where not valid.
 
     The fit is on the same batch it corrects (as in the reference); with `whiten_targets` the
     targets are standardized before the fit and the predictions mapped back.
@@ -108,14 +111,17 @@ def reward_advantages(
     ridge: float,
     whiten_targets: bool = False,
 ) -> jax.Array:
-    """A_t = G_t - b(s_t, t) for one task's batch (x: normalized observations)."""
+    """A_t = G_t - b(s_t, t) for one task's batch: `[K, H]`, zero where not valid, without gradient.
+
+    `x` `[K, H, obs]` (normalized observations), `rewards` and `valid` `[K, H]`.
+    """
     returns = discounted_returns(rewards, valid, discount)
     baseline = fit_linear_baseline(baseline_features(x, horizon), returns, valid, ridge, whiten_targets)
     return jax.lax.stop_gradient(jnp.where(valid, returns - baseline, 0.0))
 
 
 def normalize_advantages(advantages: jax.Array, valid: jax.Array, eps: float = 1e-8) -> jax.Array:
-    """Zero mean, unit standard deviation over the valid steps of one task."""
+    """Zero mean, unit standard deviation over the valid steps of one task: `[K, H]` -> `[K, H]`."""
     w = valid.astype(advantages.dtype)
     n = jnp.maximum(jnp.sum(w), 1.0)
     mean = jnp.sum(w * advantages) / n

@@ -62,6 +62,13 @@ def _zero_policy(action_size: int):
 
 @dataclass(frozen=True)
 class MetaLearner:
+    """One algorithm on one env: its networks, inner step, outer step and meta-iteration.
+
+    Build it with `MetaLearner.from_config(config)`. Its per-task methods take one task's
+    arrays `[K, H, ...]`; `sample`, `adapt_tasks`, `outer_loss`, `evaluate` and `iteration` take
+    a leading task axis `[M, ...]`.
+    """
+
     config: TrainConfig
     env: Env
     algorithm: Algorithm
@@ -104,6 +111,9 @@ class MetaLearner:
 
     # ------------------------------------------------------------------ parameters
     def init_params(self, key: jax.Array) -> Params:
+        """The initial meta-parameters: a dict with `policy` and, as the algorithm has them,
+        `offset` (zeros like the policy), `inner_lr` (a scalar or a pytree like the policy) and
+        `advantage`."""
         policy_key, advantage_key = jax.random.split(key)
         hyperparams = self._hyperparams()
         theta = self.policy.init(policy_key, hyperparams["log_std_init"])
@@ -152,6 +162,7 @@ class MetaLearner:
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), adam) if c.max_grad_norm > 0 else adam
 
     def init(self, key: jax.Array) -> TrainState:
+        """The TrainState of iteration 0: `init_params`, Adam's state and the run's key."""
         init_key, run_key = jax.random.split(key)
         params = self.init_params(init_key)
         zero = jnp.zeros((), jnp.int32)
@@ -263,6 +274,8 @@ class MetaLearner:
         return ppo_clipped_surrogate(log_probs, test.log_probs, test_advantages, test.valid, self.config.ppo_clip)
 
     def task_outer_loss(self, params: Params, train: Batch, test: Batch, test_advantages: jax.Array) -> jax.Array:
+        """The outer loss of one task, a scalar: adapt on `train`, then the PPO surrogate on `test`
+        (both `[K, H, ...]`) with `test_advantages` `[K, H]`."""
         return self.adapted_surrogate(self.adapt(params, train), test, test_advantages)
 
     def outer_loss(self, params: Params, train: Batch, test: Batch, test_advantages: jax.Array) -> jax.Array:
@@ -271,6 +284,7 @@ class MetaLearner:
         return jnp.mean(losses)
 
     def apply_gradients(self, params, opt_state, grads):
+        """One Adam step (after clipping the global norm if configured): `(params, opt_state)`."""
         updates, opt_state = self.optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state
 
@@ -320,6 +334,8 @@ class MetaLearner:
         )
 
     def adapt_tasks(self, params: Params, train: Batch) -> Params:
+        """theta_i of every task from its D_train `[M, K, H, ...]`: the policy pytree with a leading
+        task axis `[M, ...]` on every leaf."""
         return jax.vmap(self.adapt, in_axes=(None, 0))(params, train)
 
     def evaluate(
@@ -457,6 +473,7 @@ class MetaLearner:
         return TrainState(new_params, opt_state, key, state.iteration + 1, state.hyperparams), metrics
 
     def parameter_summaries(self, params: Params) -> dict[str, jax.Array]:
+        """Scalars for the metrics: the mean `log_std`, `inner_lr_norm` and (with an offset) `offset_norm`."""
         out = {
             "log_std": jnp.mean(params["policy"]["log_std"]),
             "inner_lr_norm": optax.tree.norm(self.inner_lr(params)),

@@ -19,6 +19,9 @@ TRACED = float("nan")  # what `structure` puts in those fields: a value read fro
 
 
 class TrainState(NamedTuple):
+    """A training's whole state: the parameters, Adam's state, the RNG key, the iteration and the
+    hyperparameters as data. With `--seeds`, every leaf carries a leading seed axis."""
+
     params: Params
     opt_state: Any
     key: jax.Array

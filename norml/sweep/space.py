@@ -22,6 +22,7 @@ class SweepError(NormlError, ValueError):
 
 
 def import_optuna() -> Any:  # the optuna module (an optional dependency)
+    """The `optuna` module; a SweepError saying how to install it when it is missing."""
     try:
         import optuna
     except ImportError:
@@ -31,12 +32,15 @@ def import_optuna() -> Any:  # the optuna module (an optional dependency)
 
 @dataclass(frozen=True)
 class Range:
+    """The range of one swept field: `low` to `high`, log-uniform if `log`, else uniform."""
+
     name: str
     low: float
     high: float
     log: bool
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: name, low, high, log."""
         return {"name": self.name, "low": self.low, "high": self.high, "log": self.log}
 
 

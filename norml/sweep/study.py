@@ -75,6 +75,8 @@ def trial_rows(study) -> list[dict[str, Any]]:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
+    """The trials (`trial_rows`) as the text table a sweep prints: one line per trial."""
+
     def num(v, spec):
         return "-" if v is None else format(v, spec)
 

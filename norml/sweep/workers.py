@@ -25,6 +25,7 @@ STORAGE_RETRY_SECONDS = 120.0  # how long a sweep waits for a database server th
 
 
 def mask_url(url: str) -> str:
+    """`url` with its password replaced by `***` (`postgresql://user:***@host/db`)."""
     return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
 
 
