@@ -3,8 +3,8 @@
 `claims_table(results)` reads `results/<experiment>/` (the run directories of `norml experiment
 NAME --out results/NAME`, and the figure data its `figures/` folder holds) and returns one
 `Verdict` per claim: what the paper reports, what norml measured (IQM, 95 % stratified-bootstrap
-CI, seeds, setting) and whether the claim holds. `norml claims results/ --readme README.md`
-writes the table between the README's claims markers.
+CI, seeds, setting) and whether the claim holds. `norml claims results/ --readme
+docs/reproduction/claims.md` writes the table between that page's claims markers.
 
 Decision rules (fixed before looking at the results):
 - "X ends above Y": the 95 % CI of P(X > Y) over seeds' final held-out returns lies above 0.5;
@@ -16,7 +16,7 @@ Decision rules (fixed before looking at the results):
 - The cheetah's pitch (Fig. 6b, one seed): DR's pitch standard deviation above fine-tuned NoRML's,
   and DR's mean return within 10 % of NoRML's (the paper's "similar return").
 - Rollouts needed (Fig. 7): the fewest K whose post-adaptation return is within 90 % of the best K.
-- Beyond the paper, the families that need adaptation (issue 22; the adaptation figure's data,
+- Beyond the paper, the families that need adaptation (the adaptation figure's data,
   `norml.evaluation`, IQM over seeds with 95 % stratified-bootstrap CIs):
   - "needs adaptation": DR's mean held-out return above standing (the zero action) is below
     60 % of the oracles' (`norml.evaluation.needs_adaptation`);
@@ -27,7 +27,7 @@ Decision rules (fixed before looking at the results):
     fails when the CI's upper end is below 0.5, and is inconclusive in between.
 
 Layout: norml/claims/measure.py reads the results and measures (`Results`, `finals`, `compare`,
-...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the README table.
+...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the markdown table.
 """
 
 from norml.claims.measure import (

@@ -1,5 +1,5 @@
 """The paper's section-6 claims (`CLAIMS`), each a check on `Results` by the decision rules of
-norml/claims/__init__.py, and the markdown table `norml claims` prints or writes into the README.
+norml/claims/__init__.py, and the markdown table `norml claims` prints or writes into the docs.
 """
 
 from __future__ import annotations
@@ -437,6 +437,7 @@ def _both(results, experiment):
 
 
 def claims_table(results_root: str | Path) -> list[Verdict]:
+    """One Verdict per claim (the paper's, then those beyond it), measured on `results_root`."""
     results = Results(results_root)
     verdicts = []
     for claim, where, paper, setting, check in CLAIMS + ADAPTATION_CLAIMS:
@@ -446,6 +447,7 @@ def claims_table(results_root: str | Path) -> list[Verdict]:
 
 
 def markdown(verdicts: list[Verdict]) -> list[str]:
+    """The claims table's lines, one row per verdict: what `norml claims` prints and writes."""
     rows = [[v.claim, v.where, v.paper, f"`{v.setting}`", v.result, f"**{v.status}**"] for v in verdicts]
     return markdown_table(
         ["claim", "paper", "paper reports", "results/", "norml (final held-out eval_post_return)", "verdict"], rows
