@@ -1,9 +1,15 @@
 """`norml claims`: each paper claim's verdict follows from the results by the stated rules."""
 
 import json
+from pathlib import Path
 
-from norml.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, write_readme_section
+import pytest
+
+from norml.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, markdown, write_readme_section
 from norml.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+CLAIMS_PAGE = ROOT / "docs" / "reproduction" / "claims.md"  # where `norml claims results/ --readme ...` writes
 
 
 def write_run(root, experiment, algo, seed, env, evals, every=50):
@@ -183,3 +189,19 @@ def test_adaptation_claims_follow_the_decision_rules(tmp_path):
     assert v[f"NoRML's reward-free adaptation is task-specific on {family}"].status == INCONCLUSIVE
     closes = v[f"NoRML closes half the DR-to-oracle gap on {family}"]
     assert closes.status == FAILS and "gap closed IQM -2.80" in closes.result  # (110 - 250) / 50, ...
+
+
+def test_the_docs_page_holds_the_claims_markers_and_names_itself_in_them():
+    text = CLAIMS_PAGE.read_text()
+    assert BEGIN in text and END in text
+    assert "docs/reproduction/claims.md" in BEGIN  # the marker says how to regenerate the table
+
+
+@pytest.mark.slow
+def test_the_docs_claims_table_is_what_norml_claims_writes_from_results(tmp_path):
+    page = tmp_path / "claims.md"
+    page.write_text(CLAIMS_PAGE.read_text())
+    write_readme_section(page, markdown(claims_table(ROOT / "results")))
+    assert page.read_text() == CLAIMS_PAGE.read_text(), (
+        "docs/reproduction/claims.md is stale: norml claims results/ --readme docs/reproduction/claims.md"
+    )
