@@ -14,7 +14,7 @@ _register_gymnasium_envs()  # the norml/... Gymnasium ids exist once norml is im
 if TYPE_CHECKING:  # what IDEs and type checkers see; at run time each loads on first use (they import JAX)
     from norml import envs
     from norml.api import train
-    from norml.deploy import AdaptedPolicy, Agent, DeployError, load
+    from norml.deploy import AdaptedPolicy, Agent, DeployError, load, record
     from norml.errors import NonFiniteError, NormlError, Preempted
     from norml.training.train import TrainResult
 
@@ -29,12 +29,14 @@ __all__ = [
     "__version__",
     "envs",
     "load",
+    "record",
     "train",
 ]
 
 # public name -> the module that defines it; `import norml` itself stays light (no JAX)
 _LAZY = {
     "load": "norml.deploy",
+    "record": "norml.deploy",
     "Agent": "norml.deploy",
     "AdaptedPolicy": "norml.deploy",
     "DeployError": "norml.deploy",

@@ -19,12 +19,18 @@ Which algorithms take rewards: `norml` and `maml-laf` adapt from (s, a, s') only
 adapt: `adapt` returns its meta-policy.
 
 `read_transitions("log.npz")` reads such arrays from an .npz file, as `norml adapt --transitions`
-does: `agent.adapt(**read_transitions("log.npz"))`.
+does: `agent.adapt(**read_transitions("log.npz"))`. `record(policy, env, episodes)` runs a policy
+in a Gymnasium env and returns its transitions in that form (`write_transitions` saves them, as
+`norml record` does), for trying the whole path in simulation:
+
+    data = norml.record(agent, gymnasium.make("norml/CartpoleSensorBias-v0", bias=0.1), 25)
+    policy = agent.adapt(**data)                               # rewards only where the algo needs them
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import json
 import zipfile
 from pathlib import Path
@@ -36,9 +42,10 @@ import numpy as np
 
 import norml
 from norml import run_dir
+from norml.algorithms import get_algorithm
 from norml.config import TrainConfig
 from norml.errors import NormlError
-from norml.fsutil import read_json, write_dir_atomic
+from norml.fsutil import read_json, write_bytes_atomic, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
 from norml.networks import GaussianPolicy
 from norml.rollouts import Batch, Transitions
@@ -305,6 +312,128 @@ def read_transitions(path: str | Path) -> dict[str, np.ndarray]:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise DeployError(f"transitions file {str(path)!r} is not a readable .npz of plain arrays ({exc})") from None
+
+
+def write_transitions(path: str | Path, arrays: dict[str, np.ndarray], force: bool = False) -> Path:
+    """Write `arrays` (as `record` returns them) to the .npz file `path`, which `read_transitions`
+    and `norml adapt --transitions` read; returns the path.
+
+    An existing `path` is refused unless `force` (DeployError, the file left as it is); the
+    archive is written to a temporary file and renamed, so a crash never leaves a partial file.
+    Only the names of TRANSITION_KEYS and OPTIONAL_KEYS are written, as plain arrays (no pickle).
+    """
+    path = Path(path)
+    problem = transitions_path_problem(path, force)
+    if problem is not None:
+        raise DeployError(problem)
+    missing = [k for k in TRANSITION_KEYS if k not in arrays]
+    extra = [k for k in arrays if k not in TRANSITION_KEYS + OPTIONAL_KEYS]
+    if missing or extra:
+        raise DeployError(f"transitions lack {missing} or have unknown arrays {extra}")
+    buffer = io.BytesIO()
+    plain: dict[str, Any] = {k: np.asarray(v) for k, v in arrays.items()}
+    objects = [k for k, v in plain.items() if v.dtype.hasobject]
+    if objects:  # they would be pickled, and read_transitions refuses pickles
+        raise DeployError(f"transitions {', '.join(objects)} hold Python objects, not numbers")
+    np.savez_compressed(buffer, **plain)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(path, buffer.getvalue())
+    return path
+
+
+def transitions_path_problem(path: str | Path, force: bool = False) -> str | None:
+    """Why a transitions file cannot be written at `path` (not .npz, a directory, an existing file
+    without `force`), or None."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        return f"{str(path)!r}: a transitions file is an .npz archive, so its name must end in .npz"
+    if path.is_dir():
+        return f"{str(path)!r} is a directory"
+    if path.exists() and not force:
+        return f"{str(path)!r} already exists; choose another file (or force)"
+    return None
+
+
+# ---------------------------------------------------------------------------------- recording
+def record(
+    policy: AdaptedPolicy | Agent,
+    env,
+    episodes: int,
+    seed: int = 0,
+    deterministic: bool = False,
+    rewards: bool | None = None,
+    max_steps: int | None = None,
+) -> dict[str, np.ndarray]:
+    """Run `policy` in the Gymnasium env `env` for `episodes` episodes and return the transitions,
+    as keyword arguments of `Agent.adapt`: `agent.adapt(**record(agent.policy, env, 25))`.
+
+    `policy`: an AdaptedPolicy, or an Agent (its meta-policy, what explores before adapting).
+    `env`: a Gymnasium env whose flat observations and actions have the policy's sizes.
+    `seed` seeds the first reset (later episodes go on from the env's generator) and the action
+    noise; `deterministic` acts with the mean action (stochastic by default, as training explores).
+    `rewards`: also return the rewards; None (the default) returns them exactly when the policy's
+    algorithm adapts from rewards (maml, maml-offset), so that `agent.adapt(**data)` works for
+    every algorithm (norml and maml-laf refuse rewards). `max_steps` cuts each episode after that
+    many steps (None: until the env terminates or truncates it).
+
+    Returns, with K = episodes and H = the longest episode's length:
+      observations [K, H, obs] float32, physical units, as the env returns them
+      actions [K, H, act] float32, the policy's raw actions (unclipped; the env clips them)
+      next_observations [K, H, obs] float32
+      valid [K, H] bool, False after an episode ended (those entries are zeros)
+      rewards [K, H] float32 (only when returned, see `rewards`)
+    """
+    import gymnasium
+
+    if isinstance(policy, Agent):
+        policy = policy.policy
+    if not isinstance(policy, AdaptedPolicy):
+        raise DeployError(f"record needs an AdaptedPolicy or an Agent, got {type(policy).__name__}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise DeployError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        raise DeployError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
+    try:
+        sizes = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)
+    except (AttributeError, TypeError, ValueError, NotImplementedError) as exc:
+        raise DeployError(f"record needs a Gymnasium env with flat observation and action spaces ({exc})") from None
+    if sizes != (policy.observation_size, policy.action_size):
+        raise DeployError(
+            f"the policy was trained on {policy.config.env} ({policy.observation_size} observations, "
+            f"{policy.action_size} actions); the env has {sizes[0]} and {sizes[1]}"
+        )
+    if rewards is None:
+        rewards = get_algorithm(policy.config.algo).needs_rewards_to_adapt
+    rng = np.random.default_rng(seed)
+    runs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]] = []
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=seed if episode == 0 else None)
+        observation = np.asarray(observation, np.float32).reshape(-1)
+        steps, done = [], False
+        while not done:
+            action = policy.act(observation, deterministic=deterministic, rng=rng)
+            next_observation, reward, terminated, truncated, _ = env.step(action)
+            next_observation = np.asarray(next_observation, np.float32).reshape(-1)
+            steps.append((observation, action, next_observation, float(reward)))
+            observation = next_observation
+            done = bool(terminated or truncated) or (max_steps is not None and len(steps) >= max_steps)
+        runs.append(steps)
+    horizon = max(len(steps) for steps in runs)
+    obs_size, act_size = sizes
+    out = {
+        "observations": np.zeros((episodes, horizon, obs_size), np.float32),
+        "actions": np.zeros((episodes, horizon, act_size), np.float32),
+        "next_observations": np.zeros((episodes, horizon, obs_size), np.float32),
+        "valid": np.zeros((episodes, horizon), bool),
+    }
+    reward_array = np.zeros((episodes, horizon), np.float32)
+    for k, steps in enumerate(runs):
+        for t, (s, a, s2, r) in enumerate(steps):
+            out["observations"][k, t], out["actions"][k, t], out["next_observations"][k, t] = s, a, s2
+            out["valid"][k, t], reward_array[k, t] = True, r
+    if rewards:
+        out["rewards"] = reward_array
+    return out
 
 
 # ---------------------------------------------------------------------------------- the agent

@@ -314,3 +314,123 @@ def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, caps
         assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
     assert not new.exists()
     assert sorted(p.name for p in existing.iterdir()) == ["keep.txt"] and (existing / "keep.txt").read_text() == "mine"
+
+
+# ---------------------------------------------------------------------------------- record
+def test_record_returns_episode_shaped_transitions_that_adapt_takes_as_they_are(fresh_agent):
+    agent = fresh_agent("cartpole-sensor")
+    env = gymnasium.make("norml/CartpoleSensorBias-v0", bias=0.1)
+    data = norml.record(agent, env, episodes=3, seed=4)
+    assert sorted(data) == ["actions", "next_observations", "observations", "valid"]  # norml refuses rewards
+    k, h = data["valid"].shape
+    assert k == 3 and data["observations"].shape == (3, h, 4) and data["actions"].shape == (3, h, 1)
+    assert h == data["valid"].sum(axis=1).max()  # H: the longest episode
+    for episode in range(3):  # valid up to the end of each episode, zeros after
+        steps = int(data["valid"][episode].sum())
+        assert data["valid"][episode, :steps].all() and not data["observations"][episode, steps:].any()
+        np.testing.assert_array_equal(
+            data["observations"][episode, 1:steps], data["next_observations"][episode, : steps - 1]
+        )
+    again = norml.record(agent.policy, env, episodes=3, seed=4)  # an Agent records with its meta-policy
+    for name in data:
+        np.testing.assert_array_equal(again[name], data[name])
+    assert agent.adapt(**data).source["transitions"] == int(data["valid"].sum())
+    with_rewards = norml.record(agent, env, episodes=3, seed=4, rewards=True)
+    steps = data["valid"].sum(axis=1)
+    expected = (np.arange(h) < steps[:, None] - 1).astype(np.float32)  # 1 per step alive, 0 on the failing one
+    np.testing.assert_array_equal(with_rewards["rewards"], expected)
+    short = norml.record(agent, env, episodes=2, max_steps=5, deterministic=True)
+    assert short["valid"].shape == (2, 5) and short["valid"].all()
+    env.close()
+
+
+def test_record_gives_rewards_to_algorithms_that_adapt_from_them(fresh_agent):
+    agent = fresh_agent(algo="maml")
+    env = gymnasium.make("norml/MovePoint-v0", rotation=1.0)
+    data = norml.record(agent, env, episodes=2)
+    assert data["rewards"].shape == data["valid"].shape == (2, 10)
+    assert agent.adapt(**data).adapted
+    env.close()
+
+
+def test_record_refuses_bad_input_naming_it(fresh_agent):
+    agent = fresh_agent()
+    point = gymnasium.make("norml/MovePoint-v0", rotation=1.0)
+    cartpole = gymnasium.make("norml/CartpoleSensorBias-v0")
+    with pytest.raises(DeployError, match="episodes must be an integer >= 1, got 0"):
+        norml.record(agent, point, 0)
+    with pytest.raises(
+        DeployError, match=r"trained on point-shaped \(2 observations, 2 actions\); the env has 4 and 1"
+    ):
+        norml.record(agent, cartpole, 1)
+    with pytest.raises(DeployError, match="needs an AdaptedPolicy or an Agent"):
+        norml.record(lambda observation: observation, point, 1)
+    with pytest.raises(DeployError, match="max_steps must be"):
+        norml.record(agent, point, 1, max_steps=0)
+
+
+def test_written_transitions_read_back_and_an_existing_file_is_kept(tmp_path, fresh_agent):
+    from norml.deploy import write_transitions
+
+    agent = fresh_agent()
+    data = norml.record(agent, gymnasium.make("norml/MovePoint-v0", rotation=1.0), episodes=2, seed=1)
+    path = write_transitions(tmp_path / "log.npz", data)
+    arrays = read_transitions(path)
+    assert sorted(arrays) == sorted(data)
+    assert_trees_equal(agent.adapt(**arrays).params, agent.adapt(**data).params)
+    before = path.read_bytes()
+    with pytest.raises(DeployError, match="already exists"):
+        write_transitions(path, {k: v[:1] for k, v in data.items()})
+    assert path.read_bytes() == before
+    write_transitions(path, {k: v[:1] for k, v in data.items()}, force=True)
+    assert read_transitions(path)["valid"].shape == (1, 10)
+    with pytest.raises(DeployError, match="must end in .npz"):
+        write_transitions(tmp_path / "log.txt", data)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.npz"]  # no temporary file left
+
+
+def test_cli_record_then_adapt_equals_adapting_the_recorded_arrays(run_dir, tmp_path, capsys):
+    log = tmp_path / "log.npz"
+    args = ["record", run_dir, "--task", "2.0", "--episodes", "3", "--seed", "5", "--out", log]
+    code, stdout, _ = run_cli(args, capsys)
+    assert code == 0, stdout
+    assert stdout.startswith("meta-policy (norml") and "rotation=2.0" in stdout
+    assert len([line for line in stdout.splitlines() if line.startswith("episode")]) == 3
+    assert "wrote" in stdout and "30 transitions of 3 episode(s), without rewards" in stdout
+    agent = norml.load(run_dir)
+    expected = norml.record(agent, gymnasium.make("norml/MovePoint-v0", rotation=2.0), episodes=3, seed=5)
+    arrays = read_transitions(log)
+    assert sorted(arrays) == sorted(expected)
+    for name in expected:
+        np.testing.assert_array_equal(arrays[name], expected[name])
+    out = tmp_path / "adapted"
+    assert run_cli(["adapt", run_dir, "--transitions", log, "--out", out], capsys)[0] == 0
+    assert_trees_equal(norml.load(out).params, agent.adapt(**expected).params)
+
+    # an existing file is refused and left as it is, unless --force
+    before = log.read_bytes()
+    code, _, stderr = run_cli(args[:-1] + [log], capsys)
+    assert code == 2 and "already exists; choose another file or pass --force" in stderr
+    assert log.read_bytes() == before
+    code, stdout, _ = run_cli([*args, "--force", "--rewards", "--episodes", "1"], capsys)
+    assert code == 0 and "with rewards" in stdout and read_transitions(log)["rewards"].shape == (1, 10)
+
+
+def test_cli_record_errors_are_one_line_and_write_nothing(run_dir, tmp_path, capsys):
+    (tmp_path / "adir.npz").mkdir()
+    cases = [
+        (["--out", tmp_path / "log.txt"], "must end in .npz"),
+        (["--out", tmp_path / "adir.npz"], "is a directory"),
+        (["--out", tmp_path / "new.npz", "--episodes", "0"], "--episodes must be >= 1"),
+        (["--out", tmp_path / "new.npz", "--env", "cartpole-sensor"], "trained on point-shaped"),
+        (["--out", tmp_path / "new.npz", "--env", "moon"], "unknown env 'moon'"),
+        (["--task", "x", "--out", tmp_path / "new.npz"], "--task must be a finite number"),
+        ([], "the following arguments are required: --out"),
+    ]
+    for extra, message in cases:
+        args = ["record", run_dir, *([] if "--task" in extra else ["--task", "1.0"]), *extra]
+        code, stdout, stderr = run_cli(args, capsys)
+        assert code == 2, (args, stdout, stderr)
+        assert stderr.startswith("norml: error: ") and message in stderr, (args, stderr)
+        assert len(stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.npz"]

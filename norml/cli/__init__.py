@@ -1,6 +1,6 @@
 """The `norml` command line.
 
-Each command lives in its own module (train, presets, eval, deploy for adapt and rollout,
+Each command lives in its own module (train, presets, eval, deploy for adapt, rollout and record,
 experiment, figures, claims, sweep), whose `add_parsers(sub)` adds its subparser(s) with
 `set_defaults(func=...)`; `main` parses, then calls `args.func(args)`. Errors are handled once,
 here: any `NormlError` (bad input: a config value, a run directory, a checkpoint, a CLI flag)

@@ -1,7 +1,8 @@
-"""`norml adapt` and `norml rollout`: the deployment commands (see norml/deploy.py)."""
+"""`norml adapt`, `norml rollout` and `norml record`: the deployment commands (see norml/deploy.py)."""
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
@@ -73,6 +74,47 @@ def add_parsers(sub) -> None:
     )
     rollout.set_defaults(func=run_rollout)
 
+    rec = sub.add_parser(
+        "record",
+        help="run a policy in a Gymnasium env and save its transitions for 'norml adapt'",
+        description=(
+            "Run the meta-policy of a run directory, or an adapted policy, in one of the Gymnasium envs "
+            "under one task and write the transitions to FILE.npz, which 'norml adapt DIR --transitions "
+            "FILE.npz' reads: observations, actions, next_observations [K, H, ...] and valid [K, H] (False "
+            "after an episode ended; H is the longest episode), and rewards [K, H] where the policy's "
+            "algorithm adapts from them (maml, maml-offset; --rewards / --no-rewards to choose). Actions "
+            "are sampled (--deterministic: the mean action), as training explores before adapting."
+        ),
+    )
+    rec.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
+    rec.add_argument(
+        "--env",
+        help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
+    )
+    rec.add_argument(
+        "--task", required=True, metavar="VALUE", help="the task in the env's units: V, or V1,V2,... for several"
+    )
+    rec.add_argument(
+        "--episodes",
+        type=int,
+        metavar="N",
+        help="episodes (default: the run's rollouts_per_task, what its training adapted from)",
+    )
+    rec.add_argument("--out", required=True, metavar="FILE.npz", help="the transitions file to write (new)")
+    rec.add_argument("--force", action="store_true", help="replace an existing --out file")
+    rec.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
+    rec.add_argument(
+        "--checkpoint", type=int, metavar="STEP", help="checkpoint of a run directory (default: the latest)"
+    )
+    rec.add_argument("--deterministic", action="store_true", help="act with the mean action (default: sample)")
+    rec.add_argument(
+        "--rewards",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep the rewards in the file (default: where the policy's algorithm adapts from them)",
+    )
+    rec.set_defaults(func=run_record)
+
 
 def run_adapt(args) -> int:
     from norml.deploy import AdaptedPolicy, Agent, is_policy_dir, load, read_transitions
@@ -114,22 +156,15 @@ def _task_value(env_name: str, gym, text: str):
     return values[0]
 
 
-def run_rollout(args) -> int:
+def _policy_and_env(args, render: bool):
+    """The policy of args.policy (args.checkpoint) and the Gymnasium env of --env (default: the
+    policy's) under --task, checked against each other: (policy, env, its Gymnasium id, the
+    task keyword, the task value)."""
     import gymnasium
-    import numpy as np
 
     from norml import envs
     from norml.deploy import Agent, load
-    from norml.evaluation import mean_and_half_width
 
-    require_positive("--episodes", args.episodes)
-    if args.video is not None:  # a bad path or a missing extra fails before anything runs
-        from norml.envs.video import require_video_extra, video_path_problem
-
-        problem = video_path_problem(args.video)
-        if problem is not None:
-            raise CliError(problem)
-        require_video_extra()
     if args.env is not None:
         envs.spec(args.env)  # an unknown env fails before the policy loads
     loaded = load(args.policy, args.checkpoint)
@@ -142,15 +177,14 @@ def run_rollout(args) -> int:
     kwargs = dict(gym.kwargs)
     if gym.entry_point is None and env_name == policy.config.env:
         kwargs["env_kwargs"] = policy.config.env_options  # the options the policy was trained with
-    if args.video is not None:
+    if render:
         kwargs["render_mode"] = "rgb_array"
     try:
         env = gymnasium.make(gym.id, **{gym.task_kwarg: task}, **kwargs)
     except ValueError as exc:  # a task the env cannot take, or an env norml cannot draw
-        if args.video is not None and "render_mode" in str(exc):
+        if render and "render_mode" in str(exc):
             raise CliError(f"--video: {exc}") from None
         raise CliError(f"--task {args.task}: {exc}") from None
-    gym_id, task_kwarg = gym.id, gym.task_kwarg
     obs_size, act_size = gymnasium.spaces.flatdim(env.observation_space), gymnasium.spaces.flatdim(env.action_space)
     if (obs_size, act_size) != (policy.observation_size, policy.action_size):
         env.close()
@@ -158,6 +192,23 @@ def run_rollout(args) -> int:
             f"the policy was trained on {policy.config.env} ({policy.observation_size} observations, "
             f"{policy.action_size} actions); {env_name} has {obs_size} and {act_size}"
         )
+    return policy, env, gym.id, gym.task_kwarg, task
+
+
+def run_rollout(args) -> int:
+    import numpy as np
+
+    from norml.evaluation import mean_and_half_width
+
+    require_positive("--episodes", args.episodes)
+    if args.video is not None:  # a bad path or a missing extra fails before anything runs
+        from norml.envs.video import require_video_extra, video_path_problem
+
+        problem = video_path_problem(args.video)
+        if problem is not None:
+            raise CliError(problem)
+        require_video_extra()
+    policy, env, gym_id, task_kwarg, task = _policy_and_env(args, render=args.video is not None)
     kind = "adapted policy" if policy.adapted else "meta-policy"
     mode = "deterministic" if args.deterministic else "stochastic"
     print(f"{kind} ({policy.config.algo}, trained on {policy.config.env}) in {gym_id} with {task_kwarg}={task}, {mode}")
@@ -176,6 +227,38 @@ def run_rollout(args) -> int:
     mean, half_width = mean_and_half_width(returns)
     ci = f" +- {half_width:.4f} (95 % CI)" if math.isfinite(half_width) else ""
     print(f"mean return over {len(returns)} episode(s): {mean:.4f}{ci}")
+    return 0
+
+
+def run_record(args) -> int:
+    from norml.algorithms import get_algorithm
+    from norml.deploy import record, transitions_path_problem, write_transitions
+
+    if args.episodes is not None:
+        require_positive("--episodes", args.episodes)
+    out = Path(args.out)
+    if out.is_file() and not args.force:  # before anything runs
+        raise CliError(f"--out {str(out)!r} already exists; choose another file or pass --force")
+    problem = transitions_path_problem(out, args.force)
+    if problem is not None:
+        raise CliError(f"--out {problem}")
+    policy, env, gym_id, task_kwarg, task = _policy_and_env(args, render=False)
+    episodes = args.episodes if args.episodes is not None else policy.config.rollouts_per_task
+    rewards = args.rewards if args.rewards is not None else get_algorithm(policy.config.algo).needs_rewards_to_adapt
+    kind = "adapted policy" if policy.adapted else "meta-policy"
+    mode = "deterministic" if args.deterministic else "stochastic"
+    print(f"{kind} ({policy.config.algo}, trained on {policy.config.env}) in {gym_id} with {task_kwarg}={task}, {mode}")
+    try:
+        data = record(policy, env, episodes, seed=args.seed, deterministic=args.deterministic, rewards=True)
+    finally:
+        env.close()
+    for k, (valid, reward) in enumerate(zip(data["valid"], data["rewards"], strict=True)):
+        print(f"episode {k + 1}: return {float(reward.sum()):.4f} ({int(valid.sum())} steps)")
+    if not rewards:
+        del data["rewards"]
+    write_transitions(args.out, data, force=args.force)
+    kept = "with rewards" if rewards else "without rewards"
+    print(f"wrote {args.out}: {int(data['valid'].sum())} transitions of {episodes} episode(s), {kept}")
     return 0
 
 
