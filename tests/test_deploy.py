@@ -434,3 +434,20 @@ def test_cli_record_errors_are_one_line_and_write_nothing(run_dir, tmp_path, cap
         assert stderr.startswith("norml: error: ") and message in stderr, (args, stderr)
         assert len(stderr.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.npz"]
+
+
+def test_a_task_outside_the_training_tasks_is_run_with_a_one_line_warning(fresh_agent, tmp_path, capsys):
+    meta = fresh_agent("cartpole-sensor").policy.save(tmp_path / "meta")
+    warning = (
+        "norml: warning: --task 7 lies outside the tasks cartpole-sensor trains on: "
+        "bias 7 is outside the training range [-0.1745, 0.1745]"
+    )
+    for command in (["rollout", meta], ["record", meta, "--out", tmp_path / "log.npz", "--force"]):
+        code, stdout, stderr = run_cli([*command, "--task", "7", "--episodes", "1"], capsys)
+        assert code == 0 and stderr.splitlines() == [warning], (command, stderr)
+        assert "bias=7.0" in stdout.splitlines()[0]
+        code, _, stderr = run_cli([*command, "--task", "0.17", "--episodes", "1"], capsys)
+        assert code == 0 and stderr == ""  # within +-10 degrees: no warning
+    point = fresh_agent().policy.save(tmp_path / "point")
+    code, _, stderr = run_cli(["rollout", point, "--task", "7", "--episodes", "1"], capsys)
+    assert code == 0 and stderr == ""  # the point trains on every angle

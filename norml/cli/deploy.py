@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from norml.cli.common import CliError, require_positive
@@ -30,7 +31,9 @@ def add_parsers(sub) -> None:
         ),
     )
     adapt.add_argument("run_dir", metavar="DIR", help="run directory (with checkpoints)")
-    adapt.add_argument("--transitions", required=True, metavar="FILE.npz", help="recorded transitions")
+    adapt.add_argument(
+        "--transitions", required=True, metavar="FILE.npz", help="recorded transitions (norml record writes them)"
+    )
     adapt.add_argument("--out", required=True, metavar="ADAPTED_DIR", help="new directory for the adapted policy")
     adapt.add_argument("--checkpoint", type=int, metavar="STEP", help="checkpoint iteration (default: the latest)")
     adapt.add_argument("--force", action="store_true", help="replace an existing adapted-policy directory")
@@ -50,7 +53,11 @@ def add_parsers(sub) -> None:
         help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
     )
     rollout.add_argument(
-        "--task", required=True, metavar="VALUE", help="the task in the env's units: V, or V1,V2,... for several"
+        "--task",
+        required=True,
+        metavar="VALUE",
+        help="the task in the env's units: V, or V1,V2,... for several (one outside the env's training "
+        "tasks runs, with a warning naming their range)",
     )
     rollout.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes (default 5)")
     rollout.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
@@ -92,7 +99,11 @@ def add_parsers(sub) -> None:
         help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
     )
     rec.add_argument(
-        "--task", required=True, metavar="VALUE", help="the task in the env's units: V, or V1,V2,... for several"
+        "--task",
+        required=True,
+        metavar="VALUE",
+        help="the task in the env's units: V, or V1,V2,... for several (one outside the env's training "
+        "tasks runs, with a warning naming their range)",
     )
     rec.add_argument(
         "--episodes",
@@ -192,6 +203,10 @@ def _policy_and_env(args, render: bool):
             f"the policy was trained on {policy.config.env} ({policy.observation_size} observations, "
             f"{policy.action_size} actions); {env_name} has {obs_size} and {act_size}"
         )
+    outside = getattr(env.unwrapped, "task_outside_training", None)  # norml's Gymnasium envs have it
+    why = outside() if outside is not None else None
+    if why is not None:  # allowed (a test beyond training is a fair question), but never silently
+        print(f"norml: warning: --task {args.task} lies outside the tasks {env_name} trains on: {why}", file=sys.stderr)
     return policy, env, gym.id, gym.task_kwarg, task
 
 

@@ -42,6 +42,14 @@ class Env(abc.ABC):
     def heldout_tasks(self, num_tasks: int) -> Task:
         """A fixed, seeded set of evaluation tasks (independent of any training key)."""
 
+    def task_outside_training(self, task: Task) -> str | None:
+        """Why the one task `task` (no leading axis; concrete values) lies outside the training
+        task distribution (`sample_tasks`), naming that distribution's range; None when it lies
+        inside or the env cannot tell (this default). `norml rollout` and `norml record` warn
+        with it; a perturbed family answers through its perturbation's `outside`."""
+        del task
+        return None
+
     @abc.abstractmethod
     def reset(self, key: Array, task: Task) -> tuple[EnvState, Array]:
         """Initial state and observation of one episode."""

@@ -42,6 +42,10 @@ class HalfCheetahMotorEnv(gymnasium.Env):
         self._ready = False
         self._frames: MujocoFrames | None = None  # opened on the first render
 
+    def task_outside_training(self) -> str | None:
+        """None: swapped or not, the task is one of the family's two training tasks."""
+        return None
+
     def _observe(self) -> np.ndarray:
         return hc.observation(self.data.qpos, self.data.qvel).astype(np.float64)
 

@@ -106,6 +106,11 @@ class _JaxTaskEnv(gymnasium.Env):
             raise RuntimeError("call reset() before render()")
         return self._frame(self._state)
 
+    def task_outside_training(self) -> str | None:
+        """Why this env's task lies outside its family's training tasks, naming their range, or
+        None (see `norml.envs.Env.task_outside_training`)."""
+        return self._env.task_outside_training(self._task)
+
 
 def check_render_mode(render_mode: str | None) -> None:
     """Raises ValueError unless render_mode is None or one of RENDER_MODES."""

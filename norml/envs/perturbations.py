@@ -32,6 +32,7 @@ import numpy as np
 from norml.envs.base import DelegatingEnv, Env, StepResult, clip_action
 
 Array = jax.Array
+_TOLERANCE = 1e-6  # a task given in float32 at a range's edge counts as inside
 
 
 class Perturbation(abc.ABC):
@@ -44,6 +45,12 @@ class Perturbation(abc.ABC):
     def heldout(self, key: Array, num_tasks: int) -> Any:
         """The fixed evaluation tasks, from the family's own fixed key (default: `sample`)."""
         return self.sample(key, num_tasks)
+
+    def outside(self, params: Any) -> str | None:
+        """Why one task's params (no leading task axis; concrete values, not traced) lie outside
+        what `sample` draws, naming the training range; None inside, or where the family cannot
+        tell (the default: a user's perturbation says nothing unless it overrides this)."""
+        return None
 
     def action(self, action: Array, params: Any) -> Array:
         """The command the robot receives for the (clipped) policy action [action_size]."""
@@ -73,6 +80,15 @@ class ActionRotation(Perturbation):
 
     def sample(self, key, num_tasks):
         return RotationParams(jax.random.uniform(key, (num_tasks,), minval=self.low, maxval=self.high))
+
+    def outside(self, params):
+        width = self.high - self.low
+        if width >= 2 * math.pi - _TOLERANCE:  # every angle, up to a turn
+            return None
+        rotation = float(np.asarray(params.rotation))
+        if (rotation - self.low) % (2 * math.pi) <= width + _TOLERANCE:
+            return None
+        return f"rotation {rotation:g} rad is outside the training range [{self.low:.4g}, {self.high:.4g}] (mod 2 pi)"
 
     def action(self, action, params):
         i, j = self.dims
@@ -128,6 +144,10 @@ class ActuatorPermutation(Perturbation):
         del key  # there are only two tasks
         return PermutationParams((jnp.arange(num_tasks) % 2).astype(jnp.float32))
 
+    def outside(self, params):
+        swap = float(np.asarray(params.swap))
+        return None if swap in (0.0, 1.0) else f"swap {swap:g} is not a training task (0: as built, 1: swapped)"
+
     def permutation(self, size: int) -> np.ndarray:
         order = np.arange(size)
         for i, j in self.pairs:
@@ -158,6 +178,19 @@ class ActuatorGain(Perturbation):
         gain = jax.random.uniform(gain_key, (num_tasks, self.action_size), minval=self.low, maxval=self.high)
         flipped = jax.random.bernoulli(sign_key, self.flip, (num_tasks, self.action_size))
         return GainParams(jnp.where(flipped, -gain, gain))
+
+    def outside(self, params):
+        gain = np.asarray(params.gain, np.float64).reshape(-1)
+        size = np.abs(gain)
+        wrong_sign = (gain < 0) if self.flip == 0 else (gain > 0) if self.flip == 1 else np.zeros(gain.shape, bool)
+        bad = (size < self.low - _TOLERANCE) | (size > self.high + _TOLERANCE) | wrong_sign
+        if not bad.any():
+            return None
+        signs = {0.0: "positive", 1.0: "negative"}.get(self.flip, "either sign")
+        return (
+            f"gains {np.round(gain, 4).tolist()} are outside the training range: each "
+            f"|gain| in [{self.low:g}, {self.high:g}], {signs}"
+        )
 
     def action(self, action, params):
         return params.gain * action
@@ -208,6 +241,13 @@ class ActuatorSigns(Perturbation):
         del key  # the patterns in order, so that each held-out task is known
         return SignParams(self._table()[jnp.arange(num_tasks) % len(self.patterns)])
 
+    def outside(self, params):
+        signs = tuple(float(v) for v in np.asarray(params.signs).reshape(-1))
+        if signs in {tuple(float(v) for v in p) for p in self.patterns}:
+            return None
+        known = ", ".join(str([int(v) for v in p]) for p in self.patterns)
+        return f"signs {[round(v, 4) for v in signs]} are not a training task (one of {known})"
+
     def action(self, action, params):
         return params.signs * action
 
@@ -227,6 +267,12 @@ class ObservationBias(Perturbation):
     def sample(self, key, num_tasks):
         return BiasParams(jax.random.uniform(key, (num_tasks,), minval=-self.max_bias, maxval=self.max_bias))
 
+    def outside(self, params):
+        bias = float(np.asarray(params.bias))
+        if abs(bias) <= self.max_bias + _TOLERANCE:
+            return None
+        return f"bias {bias:g} is outside the training range [{-self.max_bias:.4g}, {self.max_bias:.4g}]"
+
     def observation(self, observation, params):
         return observation.at[..., self.index].add(params.bias)
 
@@ -243,6 +289,10 @@ class Compose(Perturbation):
 
     def heldout(self, key, num_tasks):
         return tuple(p.heldout(jax.random.fold_in(key, i), num_tasks) for i, p in enumerate(self.parts))
+
+    def outside(self, params):
+        reasons = [p.outside(q) for p, q in zip(self.parts, params, strict=True)]
+        return "; ".join(r for r in reasons if r is not None) or None
 
     def action(self, action, params):
         for part, part_params in zip(self.parts, params, strict=True):
@@ -282,6 +332,9 @@ class PerturbedEnv(DelegatingEnv):
 
     def heldout_tasks(self, num_tasks):
         return self.perturbation.heldout(jax.random.key(self.heldout_seed), num_tasks)
+
+    def task_outside_training(self, task):
+        return self.perturbation.outside(task)
 
     def reset(self, key, task):
         state, observation = self.robot.reset(key, None)

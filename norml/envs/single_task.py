@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from norml.envs.base import DelegatingEnv, Env
 
@@ -52,6 +53,12 @@ class SingleTaskEnv(DelegatingEnv):
 
     def heldout_tasks(self, num_tasks):
         return self._repeated(num_tasks)
+
+    def task_outside_training(self, task):
+        leaves = zip(jax.tree_util.tree_leaves(task), jax.tree_util.tree_leaves(self.task()), strict=True)
+        if all(np.allclose(np.asarray(a), np.asarray(b), atol=1e-6) for a, b in leaves):
+            return None
+        return f"it trains on held-out task {self.index} of {self.count} alone"
 
     def reset(self, key, task):
         return self.family.reset(key, task)

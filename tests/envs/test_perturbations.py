@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -134,3 +135,56 @@ def test_the_paper_families_are_perturbed_robots(name):
     assert isinstance(family, envs.PerturbedEnv)
     kind = ObservationBias if name == "cartpole-sensor" else ActionRotation
     assert isinstance(family.perturbation, kind)
+
+
+def test_each_family_says_when_a_task_lies_outside_its_training_tasks():
+    from norml.envs.perturbations import ActuatorSigns, SignParams
+    from norml.envs.single_task import SingleTaskEnv
+
+    key = jax.random.key(3)
+    families = [
+        ActionRotation(),
+        ActionRotation(low=0.0, high=1.0),
+        ActuatorPermutation(),
+        ActuatorGain(3),
+        ActuatorGain(3, flip=0.5),
+        ActuatorSigns.all_reversed(2),
+        ObservationBias(2, 0.2),
+        ActionLinearMap(2),
+        Compose((ObservationBias(0, 0.5), ActuatorPermutation())),
+    ]
+    for family in families:  # every task training draws lies inside
+        tasks = family.sample(key, 16)
+        for i in range(16):
+            assert family.outside(jax.tree_util.tree_map(lambda a, i=i: a[i], tasks)) is None, family
+    f32 = jnp.float32
+    cases = [
+        (
+            ActionRotation(low=0.0, high=1.0),
+            RotationParams(f32(2.0)),
+            r"rotation 2 rad is outside .*\[0, 1\] \(mod 2 pi\)",
+        ),
+        (ActuatorPermutation(), PermutationParams(f32(0.5)), r"swap 0.5 is not a training task"),
+        (ActuatorGain(2), GainParams(jnp.array([1.0, 2.0])), r"\|gain\| in \[0.5, 1.5\], positive"),
+        (ActuatorGain(2), GainParams(jnp.array([1.0, -1.0])), "positive"),
+        (ActuatorSigns.all_reversed(2), SignParams(jnp.array([1.0, -1.0])), r"one of \[1, 1\], \[-1, -1\]"),
+        (ObservationBias(2, 0.2), BiasParams(f32(-0.3)), r"bias -0.3 is outside the training range \[-0.2, 0.2\]"),
+        (
+            Compose((ObservationBias(0, 0.5), ActuatorPermutation())),
+            (BiasParams(f32(1)), PermutationParams(f32(1))),
+            "bias 1",
+        ),
+    ]
+    for family, params, message in cases:
+        assert re.search(message, family.outside(params) or ""), (family, message)
+    assert ActionRotation().outside(RotationParams(f32(7.0))) is None  # any angle: the tasks are a full turn
+    assert ObservationBias(2, 0.2).outside(BiasParams(f32(0.2))) is None  # float32 at the edge is inside
+    assert ActionLinearMap(2).outside(None) is None  # unbounded: it cannot tell
+
+    cartpole = envs.make("cartpole-sensor")
+    why = cartpole.task_outside_training(BiasParams(f32(7)))
+    assert why == "bias 7 is outside the training range [-0.1745, 0.1745]"
+    assert envs.make("point-shaped").task_outside_training(RotationParams(f32(7))) is None
+    oracle = SingleTaskEnv(cartpole, 1, 4)
+    assert oracle.task_outside_training(oracle.task()) is None
+    assert "held-out task 1 of 4 alone" in oracle.task_outside_training(BiasParams(f32(0)))
