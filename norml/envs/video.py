@@ -1,4 +1,4 @@
-"""Writing frames as an mp4 video, atomically (the optional extra `norml[video]`: imageio, imageio-ffmpeg).
+"""Writing frames as an mp4 video, atomically (the optional extra `norml[video]`: imageio-ffmpeg's ffmpeg).
 
     with VideoWriter("out.mp4", fps=20) as video:   # checks the path and the extra first
         for frame in frames:                        # each (H, W, 3) uint8, all the same size
@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import importlib
 import os
+import subprocess
+from fractions import Fraction
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -43,42 +44,60 @@ def video_path_problem(path: str | Path) -> str | None:
     return None
 
 
-def require_video_extra() -> Any:
-    """imageio.v2, once imageio-ffmpeg is known to be there; VideoError naming the extra otherwise."""
+def require_video_extra() -> str:
+    """The path of imageio-ffmpeg's ffmpeg executable; VideoError naming the extra otherwise."""
     try:  # by name: the extra may be absent where the types are checked
-        imageio = importlib.import_module("imageio.v2")
-        importlib.import_module("imageio_ffmpeg")  # the mp4 encoder imageio uses
-    except ImportError as exc:
+        imageio_ffmpeg = importlib.import_module("imageio_ffmpeg")
+        return str(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError) as exc:  # RuntimeError: no ffmpeg binary found
         raise VideoError(f"writing a video needs the 'video' extra: {EXTRA_HINT} ({exc})") from None
-    return imageio
+
+
+# H.264 at imageio's quality 7 of 10 (crf 15); yuv420p, which every player reads, needs even sides
+_QUALITY_CRF = "15"
+_EVEN_SIDES = "pad=ceil(iw/2)*2:ceil(ih/2)*2"
 
 
 class VideoWriter:
     """An mp4 at `path`, `fps` frames per second, published when the `with` block succeeds.
 
     Raises VideoError (before anything is written) for a bad path or a missing extra, and
-    ValueError for a frame of another shape than the first or not (H, W, 3) uint8.
+    ValueError for a frame of another shape than the first or not (H, W, 3) uint8. Odd frame
+    sides are padded by one black row or column.
+
+    Frames go through a pipe to ffmpeg, started without a fork in this process: imageio's writer
+    forks (its `preexec_fn`), which under JAX's threads warns of a deadlock (`os.fork() was
+    called`). `process_group=0` keeps ffmpeg out of the terminal's Ctrl-C, as imageio does.
     """
 
     def __init__(self, path: str | Path, fps: float):
         problem = video_path_problem(path)
         if problem is not None:
             raise VideoError(problem)
-        self._imageio = require_video_extra()
+        self._ffmpeg = require_video_extra()
         self.path = Path(path)
         self.fps = float(fps)
         self.frames = 0
         self._shape: tuple[int, ...] | None = None
         # the temporary keeps the .mp4 suffix: ffmpeg picks the container from it
         self._tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.tmp.mp4")
-        self._writer: Any = None
+        self._process: subprocess.Popen | None = None
 
     def __enter__(self) -> VideoWriter:
-        # macro_block_size 2: even frame sizes stay as they are (yuv420p needs even sides; odd ones are padded)
-        self._writer = self._imageio.get_writer(
-            self._tmp, fps=self.fps, codec="libx264", macro_block_size=2, quality=7, ffmpeg_log_level="error"
-        )
         return self
+
+    def _start(self, height: int, width: int) -> subprocess.Popen:
+        # ffmpeg's input: raw RGB frames on stdin (as imageio-ffmpeg's writer passes them)
+        command = [self._ffmpeg, "-y", "-f", "rawvideo", "-vcodec", "rawvideo", "-s", f"{width}x{height}"]
+        command += ["-pix_fmt", "rgb24", "-r", str(Fraction(self.fps).limit_denominator()), "-i", "-", "-an"]
+        command += ["-vcodec", "libx264", "-pix_fmt", "yuv420p", "-crf", _QUALITY_CRF]
+        if height % 2 or width % 2:
+            command += ["-vf", _EVEN_SIDES]
+        command += ["-v", "error", str(self._tmp)]
+        # no preexec_fn (it would fork with Python's fork hooks, JAX's warning among them)
+        return subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, process_group=0
+        )
 
     def append(self, frame: np.ndarray) -> None:
         """Add one (H, W, 3) uint8 frame."""
@@ -87,17 +106,35 @@ class VideoWriter:
             raise ValueError(f"a video frame is (H, W, 3) uint8, got {frame.shape} {frame.dtype}")
         if self._shape is None:
             self._shape = frame.shape
+            self._process = self._start(frame.shape[0], frame.shape[1])
         elif frame.shape != self._shape:
             raise ValueError(f"every frame must be {self._shape}, got {frame.shape}")
-        self._writer.append_data(frame)
+        assert self._process is not None and self._process.stdin is not None
+        try:
+            self._process.stdin.write(np.ascontiguousarray(frame).tobytes())
+        except BrokenPipeError:  # ffmpeg stopped: its own message says why
+            raise VideoError(f"ffmpeg stopped writing {str(self.path)!r}: {self._stop()}") from None
         self.frames += 1
+
+    def _stop(self) -> str:
+        """Close ffmpeg's input, wait for it; returns what it printed on stderr."""
+        assert self._process is not None
+        _, err = self._process.communicate()
+        return err.decode(errors="replace").strip()
 
     def __exit__(self, exc_type, exc, traceback) -> None:
         try:
-            self._writer.close()
-            if exc_type is None:
-                if self.frames == 0:
+            if exc_type is not None and self._process is not None:
+                self._process.kill()  # the video is abandoned: no need to finish encoding it
+                self._process.communicate()
+            elif exc_type is None:
+                if self._process is None:
                     raise ValueError("no frames to write")
+                message = self._stop()
+                if self._process.returncode != 0:
+                    raise VideoError(
+                        f"ffmpeg failed writing {str(self.path)!r} (exit {self._process.returncode}): {message}"
+                    )
                 fsync_file(self._tmp)  # complete contents before the rename publishes them
                 os.replace(self._tmp, self.path)
         finally:

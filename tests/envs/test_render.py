@@ -139,17 +139,26 @@ def point_run(tmp_path_factory, small_config):
 
 
 def read_video(path) -> np.ndarray:
+    import warnings
+
     import imageio.v3 as iio
 
-    return np.stack(list(iio.imiter(path)))
+    with warnings.catch_warnings():  # imageio's reader forks (a preexec_fn): a test's reader, not norml's
+        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+        return np.stack(list(iio.imiter(path)))
 
 
 def test_rollout_video_writes_every_frame_of_every_episode_as_a_readable_mp4(point_run, tmp_path, capsys):
+    import warnings
+
     from norml.cli import main
 
     video = tmp_path / "point.mp4"
     args = ["rollout", str(point_run), "--task", "1.0", "--episodes", "2", "--video", str(video)]
-    assert main(args) == 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(args) == 0
+    assert [str(w.message) for w in caught if "fork" in str(w.message)] == []  # no deadlock warning
     out = capsys.readouterr().out
     steps = [int(line.split("(")[1].split()[0]) for line in out.splitlines() if line.startswith("episode")]
     frames = read_video(video)
@@ -196,6 +205,24 @@ def test_a_failed_video_write_leaves_no_file_and_an_old_one_as_it_was(tmp_path):
         video.append(np.zeros((32, 48, 3), np.uint8))
         video.append(np.zeros((16, 48, 3), np.uint8))
     assert target.read_bytes() == b"old"
+
+
+def test_writing_a_video_forks_nothing_so_jax_warns_of_no_deadlock(tmp_path):
+    import warnings
+
+    import jax.numpy as jnp
+
+    from norml.envs.video import VideoWriter
+
+    jnp.zeros(1).block_until_ready()  # JAX's threads are running: a fork now warns of a deadlock
+    frames = np.random.default_rng(0).integers(0, 255, (3, 33, 48, 3), dtype=np.uint8)  # an odd height too
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with VideoWriter(tmp_path / "v.mp4", 10) as video:
+            for frame in frames:
+                video.append(frame)
+    assert [str(w.message) for w in caught] == []
+    assert read_video(tmp_path / "v.mp4").shape == (3, 34, 48, 3)  # padded to even sides (yuv420p)
 
 
 # ---------------------------------------------------------------------------- Fig. 6c
