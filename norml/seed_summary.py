@@ -3,8 +3,8 @@
 For every (env, algo) group: each seed's final `eval_post_return` (the last metrics row that
 has it), their mean, IQM with a stratified-bootstrap 95 % CI over seeds, the fraction of seeds
 that solve the task, and the probability that NoRML's final return beats each other
-algorithm's, with its bootstrap CI. A run is anything with `.seed`, `.path` and `.metrics` (the
-rows of metrics.jsonl), so this module needs nothing from figures.py.
+algorithm's, with its bootstrap CI. A run is anything with `.seed`, `.name` (how reports
+name it) and `.metrics` (the rows of metrics.jsonl), so this module needs nothing from figures.py.
 """
 
 from __future__ import annotations
@@ -62,14 +62,14 @@ def algorithm_summary(runs: list, threshold: float | None) -> dict:
         if final is None or not math.isfinite(final[1]):
             left_out.append(
                 {
-                    "run": str(run.path),
+                    "run": run.name,
                     "seed": run.seed,
                     "reason": "no held-out evaluation rows" if final is None else "non-finite final eval_post_return",
                 }
             )
             continue
         seeds.append(run.seed)
-        paths.append(str(run.path))
+        paths.append(run.name)
         iterations.append(final[0])
         finals.append(final[1])
     out: dict[str, Any] = {

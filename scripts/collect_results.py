@@ -8,7 +8,9 @@ Per run directory: config.json, metrics.jsonl and the latest checkpoint (`--chec
 the default, copies every checkpoint of a run that kept them all, keep_checkpoints = 0: the
 advantage figures draw A_psi at each; `all` / `latest` force either). Per experiment:
 figures/*.json, report.md and summary.json, plus
-PROVENANCE.json (the code commit that trained it, the copy time, the sizes). TensorBoard
+PROVENANCE.json (the experiment folder's name, the code commit that trained it, the copy time,
+the runs relative to the folder, the sizes; no absolute path of the machine that trained them,
+as the figures' report.md and data name runs relative to the experiment folder too). TensorBoard
 files and older checkpoints stay behind: `norml figures results/NAME` and `norml claims
 results/` redraw everything from what is copied, and `norml train --resume` continues a run.
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 
 from norml.errors import NormlError
 from norml.figures import Run, find_runs
+from norml.fsutil import write_text_atomic
 
 RUN_FILES = ("config.json", "metrics.jsonl")
 FIGURE_SUFFIXES = (".json", ".md")
@@ -67,13 +70,13 @@ def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "
             if f.suffix in FIGURE_SUFFIXES:
                 shutil.copy2(f, dest / "figures" / f.name)
     provenance = {
-        "source": str(src),
+        "source": src.name,  # the experiment folder's name: no path of the training machine
         "code_commit": commit,
         "copied": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "runs": [str(r.path.relative_to(src)) for r in runs],
         "bytes": _size(dest),
     }
-    (dest / "PROVENANCE.json").write_text(json.dumps(provenance, indent=2) + "\n")
+    write_text_atomic(dest / "PROVENANCE.json", json.dumps(provenance, indent=2) + "\n")
     return provenance
 
 

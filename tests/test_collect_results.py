@@ -89,8 +89,10 @@ def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, scrip
     copied = tmp_path / "results" / "fig7" / "norml" / "seed_0"
     assert not copied.is_symlink() and (copied / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
     assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == ["latest", "step_000002"]
-    provenance = json.loads((tmp_path / "results" / "fig7" / "PROVENANCE.json").read_text())
+    text = (tmp_path / "results" / "fig7" / "PROVENANCE.json").read_text()
+    provenance = json.loads(text)
     assert provenance["runs"] == ["norml/seed_0"]
+    assert provenance["source"] == "fig7" and str(tmp_path) not in text  # no path of this machine
 
 
 def test_a_run_that_cannot_be_read_stops_the_copy_with_one_line(tmp_path, script_module, small_config, capsys):

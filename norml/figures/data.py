@@ -105,7 +105,7 @@ def _band(per_seed: list[list[float]]) -> tuple[list[float], list | None, list |
 
 
 def _run_fields(run: Run) -> dict:
-    return {"run": str(run.path), "algo": run.algo, "seed": run.seed, "env": run.env}
+    return {"run": run.name, "algo": run.algo, "seed": run.seed, "env": run.env}
 
 
 # ---------------------------------------------------------------------------------- learning curves
@@ -137,7 +137,7 @@ def learning_curve_data(env: str, groups: dict[str, list[Run]]) -> dict:
             "source": key,
             "held_out": held_out,
             "seeds": [r.seed for r in runs],
-            "runs": [str(r.path) for r in runs],
+            "runs": [r.name for r in runs],
             "iterations": iterations,
             "mean": means,
             "band_low": low,
@@ -350,7 +350,7 @@ def rollout_count_data(
             per_seed_pre.append(pre_row)
             used.append(
                 {
-                    "run": str(run.path),
+                    "run": run.name,
                     "seed": run.seed,
                     "iteration": iteration,
                     "heldout_tasks": c.eval_tasks,

@@ -56,7 +56,7 @@ def film_strip_data(run: Run, learners, seed: int, frames: int = FILM_FRAMES) ->
     env.close()
     steps = np.unique(np.linspace(0, len(qpos) - 1, frames).round().astype(int))
     return {
-        "run": str(run.path),
+        "run": run.name,
         "algo": run.algo,
         "seed": run.seed,
         "env": run.env,

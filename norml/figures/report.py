@@ -50,7 +50,7 @@ def opening_lines(runs: list[Run], seed: int) -> list[str]:
         ["run", "env", "algo", "seed", "iterations", "last eval_post_return", "checkpoints"],
         [
             [
-                f"`{r.path}`",
+                f"`{r.name}`",
                 r.env,
                 r.algo,
                 str(r.seed),

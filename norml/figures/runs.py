@@ -6,6 +6,7 @@ rules for metrics.jsonl); checkpoints are read here too; their errors turn into 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,9 +24,18 @@ class FiguresError(NormlError, ValueError):
 
 @dataclass
 class Run:
+    """A run directory read: `path` (where it is read from), its config and metrics rows, and
+    `name`, how reports and figure data name it: its path relative to the folder it was found
+    in (see `find_runs`), so that a committed report names no folder of the machine it ran on."""
+
     path: Path
     config: TrainConfig
     metrics: list[dict] = field(default_factory=list)
+    name: str = ""
+
+    def __post_init__(self):
+        if not self.name:
+            self.name = self.path.as_posix()
 
     @property
     def env(self) -> str:
@@ -82,8 +92,18 @@ def _runs_below(root: Path) -> list[Path]:
     return below
 
 
+def names_base(paths: list[str | Path]) -> Path:
+    """The folder that run names are relative to: the one folder given (an experiment folder),
+    the deepest folder holding every path given, or the parent of the one run given alone.
+    Absolute, symlinks kept (a linked run is named where it is linked)."""
+    given = [Path(os.path.abspath(p)) for p in paths]
+    base = Path(os.path.commonpath(given))
+    return base.parent if base in given and _is_run(base) else base
+
+
 def find_runs(paths: list[str | Path]) -> list[Run]:
-    """Runs named directly, or found one or two levels below the given folders."""
+    """Runs named directly, or found one or two levels below the given folders; each Run's
+    `name` is its path relative to `names_base(paths)` (`dr/seed_0` in an experiment folder)."""
     found: list[Path] = []
     for given in paths:
         root = Path(given)
@@ -98,12 +118,15 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
         if not below:
             raise FiguresError(f"no runs found in {str(root)!r} (no config.json in it or one or two levels below)")
         found.extend(below)
+    base = names_base(paths)
     seen, runs = set(), []
     for path in found:
         key = path.resolve()
         if key not in seen:
             seen.add(key)
-            runs.append(load_run(path))
+            run = load_run(path)
+            run.name = Path(os.path.relpath(os.path.abspath(path), base)).as_posix()
+            runs.append(run)
     if not runs:
         raise FiguresError("no runs found")
     return runs

@@ -78,7 +78,7 @@ def _select_advantage(job: Job) -> Selection | None:
     if not candidates:
         return None
     usable = [r for r in candidates if has_checkpoint(r)]
-    notes = [f"- {r.label} (`{r.path}`): no checkpoints, left out" for r in candidates if r not in usable]
+    notes = [f"- {r.label} (`{r.name}`): no checkpoints, left out" for r in candidates if r not in usable]
     if not usable:
         return Selection(notes=notes, skip=f"no checkpoints in the {job.env} norml/maml-laf runs")
     return Selection(usable, notes)

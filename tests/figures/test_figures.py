@@ -369,3 +369,32 @@ def test_a_user_env_without_figure_kinds_gets_the_generic_figures(tmp_path, smal
     assert [line.split(":")[0] for line in result["skipped"]] == ["advantage", "trajectories", "pitch", "film_strips"]
     assert "### toy-line" in (out / "report.md").read_text()
     assert (out / "summary.json").is_file()
+
+
+def test_reports_name_runs_relative_to_the_folder_they_were_found_in(tmp_path, small_config):
+    exp = tmp_path / "machine" / "exp"
+    for algo in ("norml", "dr"):
+        run = exp / algo / "seed_0"
+        run.mkdir(parents=True)
+        config = small_config(SMALL, algo=algo)
+        (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))
+        rows = [
+            {"iteration": i, "pre_return": -1.0, "post_return": -1.0, "eval_post_return": -float(i)} for i in (5, 10)
+        ]
+        (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (tmp_path / "linked").mkdir()
+    (tmp_path / "linked" / "norml").symlink_to(exp / "norml", target_is_directory=True)
+
+    assert [r.name for r in find_runs([exp])] == ["dr/seed_0", "norml/seed_0"]
+    assert [r.name for r in find_runs([exp / "dr", exp / "norml"])] == ["dr/seed_0", "norml/seed_0"]
+    assert [r.name for r in find_runs([exp / "dr" / "seed_0"])] == ["seed_0"]  # a run alone: by its folder
+    assert [r.name for r in find_runs([tmp_path / "linked"])] == ["norml/seed_0"]  # where it is linked
+
+    out = exp / "figures"
+    make_figures([exp], out)
+    report = (out / "report.md").read_text()
+    assert "| `dr/seed_0` | point-shaped | dr |" in report and "| `norml/seed_0` |" in report
+    assert load(out, "learning_curves_point-shaped")["algorithms"]["norml"]["runs"] == ["norml/seed_0"]
+    assert load(out, "summary")["envs"]["point-shaped"]["algorithms"]["dr"]["runs"] == ["dr/seed_0"]
+    for written in out.iterdir():  # no file names a folder of this machine
+        assert str(tmp_path) not in written.read_text(errors="replace"), written.name
