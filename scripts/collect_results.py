@@ -7,7 +7,7 @@ runs behind symlinked folders as real copies.
 Per run directory: config.json, metrics.jsonl and the latest checkpoint (`--checkpoints auto`,
 the default, copies every checkpoint of a run that kept them all, keep_checkpoints = 0: the
 advantage figures draw A_psi at each; `all` / `latest` force either). Per experiment:
-figures/*.json, report.md and summary.json, plus
+figures/*.json (and *.json.gz), report.md and summary.json, plus
 PROVENANCE.json (the experiment folder's name, the code commit that trained it, the copy time,
 the runs relative to the folder, the sizes; no absolute path of the machine that trained them,
 as the figures' report.md and data name runs relative to the experiment folder too). TensorBoard
@@ -29,7 +29,7 @@ from norml.figures import Run, find_runs
 from norml.fsutil import write_text_atomic
 
 RUN_FILES = ("config.json", "metrics.jsonl")
-FIGURE_SUFFIXES = (".json", ".md")
+FIGURE_SUFFIXES = (".json", ".json.gz", ".md")  # .json.gz: the large per-step data (the pitch)
 
 
 def _size(path: Path) -> int:
@@ -67,7 +67,7 @@ def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "
     if figures.is_dir():
         (dest / "figures").mkdir(parents=True, exist_ok=True)
         for f in figures.iterdir():
-            if f.suffix in FIGURE_SUFFIXES:
+            if f.name.endswith(FIGURE_SUFFIXES):
                 shutil.copy2(f, dest / "figures" / f.name)
     provenance = {
         "source": src.name,  # the experiment folder's name: no path of the training machine

@@ -5,13 +5,12 @@ CI, P(X > Y) with its CI). The claims themselves are in norml/claims/table.py.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from norml import statistics
-from norml.figures import Run, find_runs
+from norml.figures import Run, find_runs, read_figure_data
 from norml.seed_summary import final_held_out, fmt
 
 HOLDS, FAILS, INCONCLUSIVE, NOT_RUN = "holds", "does not hold", "inconclusive", "not run yet"
@@ -47,8 +46,8 @@ class Results:
         return self._runs[experiment]
 
     def figure(self, experiment: str, name: str) -> dict | None:
-        path = self.root / experiment / "figures" / f"{name}.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        """`<experiment>/figures/NAME.json` (or NAME.json.gz), or None where it is missing."""
+        return read_figure_data(self.root / experiment / "figures", name)
 
 
 # ---------------------------------------------------------------------------------- measurements

@@ -1,6 +1,7 @@
 """`norml figures`: the paper's figures (sections 6-7) drawn from run directories.
 
-Every figure is computed first as plain data (a dict, written as FIGDIR/NAME.json), then drawn
+Every figure is computed first as plain data (a dict, written as FIGDIR/NAME.json; the pitch's
+per-step data as NAME.json.gz, which `read_figure_data` reads like the rest), then drawn
 with matplotlib's Agg backend as FIGDIR/NAME.png and NAME.pdf; FIGDIR/report.md holds the
 numbers behind each figure as tables, and a line for each figure the run set cannot support.
 
@@ -11,7 +12,8 @@ numbers behind each figure as tables, and a line for each figure the run set can
                           figure kind "point-advantage", norml/maml-laf; Figs. 3b, 3d, which are polar)
   trajectories_ENV        10 trajectories of the meta-policy, meta + offset and the fine-tuned
                           policy on phi = 0, for norml and maml-laf ("point-trajectories"; Fig. 4)
-  pitch_ENV               body pitch of the adapted policies' rollouts, norml against dr ("pitch"; Fig. 6b)
+  pitch_ENV               body pitch of the adapted policies' rollouts, norml against dr ("pitch"; Fig. 6b;
+                          its data, every step's pitch, gzip-compressed: pitch_ENV.json.gz)
   film_strips_ENV         frames of one deterministic episode of each adapted policy on the swapped
                           task, a row for norml and one for dr, rendered offscreen ("pitch"; Fig. 6c)
   rollout_counts_ENV      post-update return against the number of adaptation rollouts, norml
@@ -58,7 +60,14 @@ from norml.figures.plots import (
     draw_rollout_counts,
     draw_trajectories,
 )
-from norml.figures.report import opening_lines, prepare_out, skipped_lines, summary_lines, write_json
+from norml.figures.report import (
+    opening_lines,
+    prepare_out,
+    read_figure_data,
+    skipped_lines,
+    summary_lines,
+    write_json,
+)
 from norml.figures.runs import ALGO_ORDER, FiguresError, Run, by_env, find_runs, group_runs, load_run, paper_name
 from norml.figures.specs import SPECS, FigureSpec, Job, applies, figure_kinds
 from norml.fsutil import write_text_atomic
@@ -104,7 +113,7 @@ def make_figures(
                 continue
             log(f"drawing {name}{selection.detail}")
             data = spec.compute(job, selection.chosen)
-            figures[name] = spec.draw(data, out, name) + [write_json(out, name, data)]
+            figures[name] = spec.draw(data, out, name) + [write_json(out, name, data, spec.compressed)]
             report += spec.report(data, name)
         if not supported and spec.unsupported is not None:
             skipped.append(f"{spec.name}: {spec.unsupported}")
@@ -142,6 +151,7 @@ __all__ = [
     "make_figures",
     "paper_name",
     "pitch_data",
+    "read_figure_data",
     "rollout_count_data",
     "rollout_counts_or_default",
     "trajectory_data",

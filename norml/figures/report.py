@@ -7,6 +7,7 @@ lines of skipped figures and the files themselves.
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -23,15 +24,51 @@ from norml.figures.data import (
 )
 from norml.figures.plots import PANEL_TITLES
 from norml.figures.runs import FiguresError, Run, has_checkpoint, paper_name
-from norml.fsutil import writable_dir_problem, write_text_atomic
+from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
 from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
 
-
 # ---------------------------------------------------------------------------------- files
-def write_json(out: Path, name: str, data: dict) -> str:
-    path = out / f"{name}.json"
-    write_text_atomic(path, json.dumps(clean(data), indent=1) + "\n")
+PITCH_COMPRESSED = True  # the pitch figure's data holds every step (about 5 MB for Fig. 6b): gzip it
+
+
+def data_file(name: str, compressed: bool = False) -> str:
+    """The file name of figure NAME's data: NAME.json, or NAME.json.gz when `compressed`."""
+    return f"{name}.json.gz" if compressed else f"{name}.json"
+
+
+def write_json(out: Path, name: str, data: dict, compressed: bool = False) -> str:
+    """Write `data` as out/NAME.json (or gzip-compressed out/NAME.json.gz), atomically; the
+    other form of the same figure's data, left by an earlier drawing, is removed. Returns the
+    file name. The gzip header holds no time or name, so the same data gives the same bytes."""
+    text = json.dumps(clean(data), indent=1) + "\n"
+    path = out / data_file(name, compressed)
+    if compressed:
+        write_bytes_atomic(path, gzip.compress(text.encode("utf-8"), mtime=0))
+    else:
+        write_text_atomic(path, text)
+    (out / data_file(name, not compressed)).unlink(missing_ok=True)
     return path.name
+
+
+def read_figure_data(folder: str | Path, name: str) -> dict | None:
+    """The data of figure NAME in `folder` (a figures folder): NAME.json or NAME.json.gz, as
+    `write_json` writes it; None when neither exists. FiguresError naming the file when it
+    cannot be read or parsed, or when both exist (which one holds the figure is unclear)."""
+    folder = Path(folder)
+    plain, packed = folder / data_file(name), folder / data_file(name, True)
+    if plain.is_file() and packed.is_file():
+        raise FiguresError(f"{str(folder)!r} holds both {plain.name} and {packed.name}; remove the stale one")
+    path = packed if packed.is_file() else plain
+    if not path.is_file():
+        return None
+    try:
+        raw = path.read_bytes()
+        value = json.loads(gzip.decompress(raw) if path is packed else raw)
+    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as exc:  # BadGzipFile is an OSError
+        raise FiguresError(f"figure data {str(path)!r} cannot be read ({exc})") from None
+    if not isinstance(value, dict):
+        raise FiguresError(f"figure data {str(path)!r} is not a JSON object")
+    return value
 
 
 def prepare_out(out: str | Path) -> Path:
@@ -96,9 +133,9 @@ def _run_label(d: dict) -> str:
     return f"{paper_name(d['algo'])} seed {d['seed']} (iter {d['iteration']})"
 
 
-def _heading(data: dict, name: str, about: str = "") -> list[str]:
+def _heading(data: dict, name: str, about: str = "", compressed: bool = False) -> list[str]:
     """The env's heading and the image, with what its data file holds."""
-    what = f"data: `{name}.json`" + (f"; {about}" if about else "")
+    what = f"data: `{data_file(name, compressed)}`" + (f"; {about}" if about else "")
     return [f"### {data['env']}", "", f"![{name}]({name}.png) ({what})", ""]
 
 
@@ -177,7 +214,7 @@ def trajectory_lines(data: dict, name: str) -> list[str]:
 
 
 def pitch_lines(data: dict, name: str) -> list[str]:
-    lines = _heading(data, name, _PITCH_ABOUT)
+    lines = _heading(data, name, _PITCH_ABOUT, compressed=PITCH_COMPRESSED)
     lines += _missing_lines(PITCH_ALGOS, data["algorithms"], "one distribution only")
     lines += markdown_table(
         ["run", "steps", "mean (rad)", "std (rad)", "5 %", "50 %", "95 %", "mean return"],

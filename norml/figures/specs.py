@@ -42,7 +42,7 @@ class Selection:
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: files NAME_ENV.png, .pdf and .json and a section of report.md."""
+    """One figure: files NAME_ENV.png, .pdf and .json (or .json.gz) and a section of report.md."""
 
     name: str
     kind: str | None  # the env figure kind it needs (envs.FIGURE_KINDS); None: every env
@@ -52,6 +52,7 @@ class FigureSpec:
     draw: Callable[[dict, Path, str], list[str]]  # (data, out, name) -> the files written
     report: Callable[[dict, str], list[str]]  # (data, name) -> the env's report.md section
     unsupported: str | None = None  # report.md's skip line when no env bears on it (None: no line)
+    compressed: bool = False  # the data goes to NAME_ENV.json.gz (large per-step data), not .json
 
 
 def figure_kinds(env: str) -> frozenset[str]:
@@ -176,6 +177,7 @@ SPECS: tuple[FigureSpec, ...] = (
         plots.draw_pitch,
         report.pitch_lines,
         "no half-cheetah norml or dr runs with checkpoints",
+        compressed=report.PITCH_COMPRESSED,
     ),
     FigureSpec(
         "film_strips",

@@ -1,5 +1,6 @@
 """`norml claims`: each paper claim's verdict follows from the results by the stated rules."""
 
+import gzip
 import json
 
 from norml.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, write_readme_section
@@ -133,7 +134,9 @@ def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
     assert v["NoRML adapts from one rollout, MAML needs five or more"].status == HOLDS
     assert v["DR's cheetah gait pitches more than fine-tuned NoRML's"].status == HOLDS
     pitch["algorithms"]["dr"]["mean_return"] = 1700  # wider, but not a similar return
-    (tmp_path / "fig6b" / "figures" / "pitch_halfcheetah-motor.json").write_text(json.dumps(pitch))
+    (tmp_path / "fig6b" / "figures" / "pitch_halfcheetah-motor.json").unlink()
+    packed = gzip.compress(json.dumps(pitch).encode())  # as norml figures writes the per-step data
+    (tmp_path / "fig6b" / "figures" / "pitch_halfcheetah-motor.json.gz").write_bytes(packed)
     wide = verdicts(tmp_path)["DR's cheetah gait pitches more than fine-tuned NoRML's"]
     assert wide.status == FAILS and "not within 10 %" in wide.result
     rollouts["algorithms"]["maml"]["post_mean"] = [95, 96, 97, 98, 99, 100]  # MAML adapts from one rollout too

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from norml.cli import main
-from norml.figures import find_runs, learning_curve_data, make_figures
+from norml.figures import FiguresError, find_runs, learning_curve_data, make_figures, read_figure_data
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
 from norml.statistics import bootstrap_band, interquartile_mean, interquartile_mean_ci, probability_of_improvement
@@ -295,7 +295,9 @@ def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
     out = tmp_path / "figs"
     result = make_figures([tmp_path / "runs"], out, rollout_counts=(1,))
     assert {"learning_curves_halfcheetah-motor", "pitch_halfcheetah-motor"} <= set(result["figures"])
-    data = load(out, "pitch_halfcheetah-motor")
+    assert "pitch_halfcheetah-motor.json.gz" in result["figures"]["pitch_halfcheetah-motor"]  # per-step: gzipped
+    assert not (out / "pitch_halfcheetah-motor.json").exists()
+    data = read_figure_data(out, "pitch_halfcheetah-motor")
     assert set(data["algorithms"]) == {"norml", "dr"}
     for d in data["algorithms"].values():
         pitch = np.asarray(d["pitch"])
@@ -398,3 +400,44 @@ def test_reports_name_runs_relative_to_the_folder_they_were_found_in(tmp_path, s
     assert load(out, "summary")["envs"]["point-shaped"]["algorithms"]["dr"]["runs"] == ["dr/seed_0"]
     for written in out.iterdir():  # no file names a folder of this machine
         assert str(tmp_path) not in written.read_text(errors="replace"), written.name
+
+
+def test_figure_data_is_read_from_json_or_gzip_compressed_json(tmp_path):
+    import gzip
+
+    from norml.figures.report import write_json
+
+    data = {"env": "halfcheetah-motor", "algorithms": {"dr": {"pitch": [0.1, -0.2, float("nan")]}}}
+    assert write_json(tmp_path, "pitch_x", data, compressed=True) == "pitch_x.json.gz"
+    packed = (tmp_path / "pitch_x.json.gz").read_bytes()
+    assert packed[:2] == b"\x1f\x8b" and not (tmp_path / "pitch_x.json").exists()
+    expected = {"env": "halfcheetah-motor", "algorithms": {"dr": {"pitch": [0.1, -0.2, None]}}}  # nan: null
+    assert read_figure_data(tmp_path, "pitch_x") == expected
+    write_json(tmp_path, "pitch_x", data, compressed=True)
+    assert (tmp_path / "pitch_x.json.gz").read_bytes() == packed  # no time in the header: the same bytes
+    write_json(tmp_path, "pitch_x", data)  # the plain form replaces the compressed one
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pitch_x.json"]
+    assert read_figure_data(tmp_path, "pitch_x") == expected
+    assert read_figure_data(tmp_path, "missing") is None
+
+    (tmp_path / "pitch_x.json.gz").write_bytes(packed)
+    with pytest.raises(FiguresError, match="holds both pitch_x.json and pitch_x.json.gz"):
+        read_figure_data(tmp_path, "pitch_x")
+    (tmp_path / "pitch_x.json").unlink()
+    (tmp_path / "pitch_x.json.gz").write_bytes(packed[:-8])  # cut short
+    with pytest.raises(FiguresError, match="pitch_x.json.gz' cannot be read"):
+        read_figure_data(tmp_path, "pitch_x")
+    (tmp_path / "pitch_x.json.gz").write_bytes(gzip.compress(b"[1, 2]"))
+    with pytest.raises(FiguresError, match="is not a JSON object"):
+        read_figure_data(tmp_path, "pitch_x")
+
+
+def test_the_committed_fig6b_pitch_data_is_compressed_and_reads():
+    from pathlib import Path
+
+    figures = Path(__file__).resolve().parents[2] / "results" / "fig6b" / "figures"
+    assert not (figures / "pitch_halfcheetah-motor.json").exists()
+    data = read_figure_data(figures, "pitch_halfcheetah-motor")
+    for d in data["algorithms"].values():  # the stored summary is the stored steps'
+        assert d["mean"] == pytest.approx(np.mean(d["pitch"])) and d["std"] == pytest.approx(np.std(d["pitch"]))
+    assert "data: `pitch_halfcheetah-motor.json.gz`" in (figures / "report.md").read_text()
