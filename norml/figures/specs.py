@@ -42,7 +42,7 @@ class Selection:
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: files NAME_ENV.png, .pdf and .json and a section of report.md."""
+    """One figure: files NAME_ENV.png, .pdf and .json (or .json.gz) and a section of report.md."""
 
     name: str
     kind: str | None  # the env figure kind it needs (envs.FIGURE_KINDS); None: every env
@@ -52,6 +52,7 @@ class FigureSpec:
     draw: Callable[[dict, Path, str], list[str]]  # (data, out, name) -> the files written
     report: Callable[[dict, str], list[str]]  # (data, name) -> the env's report.md section
     unsupported: str | None = None  # report.md's skip line when no env bears on it (None: no line)
+    compressed: bool = False  # the data goes to NAME_ENV.json.gz (large per-step data), not .json
 
 
 def figure_kinds(env: str) -> frozenset[str]:
@@ -79,7 +80,7 @@ def _select_advantage(job: Job) -> Selection | None:
     if not candidates:
         return None
     usable = [r for r in candidates if has_checkpoint(r)]
-    notes = [f"- {r.label} (`{r.path}`): no checkpoints, left out" for r in candidates if r not in usable]
+    notes = [f"- {r.label} (`{r.name}`): no checkpoints, left out" for r in candidates if r not in usable]
     if not usable:
         return Selection(notes=notes, skip=f"no checkpoints in the {job.env} norml/maml-laf runs")
     return Selection(usable, notes)
@@ -177,6 +178,7 @@ SPECS: tuple[FigureSpec, ...] = (
         plots.draw_pitch,
         report.pitch_lines,
         "no half-cheetah norml or dr runs with checkpoints",
+        compressed=report.PITCH_COMPRESSED,
     ),
     FigureSpec(
         "film_strips",
