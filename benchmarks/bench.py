@@ -29,7 +29,7 @@ import jax
 from norml.algorithms import ALGORITHM_NAMES
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
-from norml.training.train import init_states, make_chunk_runner
+from norml.training.programs import init_states, make_chunk_runner
 
 
 def _best_of(fn, repeats: int) -> float:

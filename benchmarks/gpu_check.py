@@ -311,7 +311,7 @@ class TrainingPrograms:
 
         from norml.learner import MetaLearner
         from norml.presets import resolve_config
-        from norml.training.train import init_states, make_chunk_runner
+        from norml.training.programs import init_states, make_chunk_runner
 
         config = resolve_config(env, "norml", overrides=overrides)
         learner = MetaLearner.from_config(config)

@@ -16,8 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from norml import envs
-from norml.config import ConfigError, TrainConfig
+from norml.config import TrainConfig
 from norml.envs.base import Env
+from norml.errors import ConfigError
 from norml.presets import resolve_config
 from norml.training.train import TrainResult, train_runs
 

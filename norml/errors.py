@@ -8,9 +8,9 @@ nor is `ProcessLost` (exit code 4), a multi-process training that lost a process
 (exit code 128 + the signal's number: 143 or 130).
 
 The other subclasses live beside the code that raises them, each also a `ValueError`:
-`CheckpointError` and `RunDirError` (norml.run_dir, re-exported by norml.training),
-`DeployError` (norml.deploy), `FiguresError` (norml.figures), `ExperimentError`
-(norml.experiments), `SweepError` (norml.sweep) and `CliError` (norml.cli.common).
+`CheckpointError` and `RunDirError` (norml.run_dir), `DeployError` (norml.deploy),
+`FiguresError` (norml.figures), `ExperimentError` (norml.experiments), `SweepError`
+(norml.sweep) and `CliError` (norml.cli.common).
 """
 
 from __future__ import annotations

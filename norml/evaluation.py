@@ -20,13 +20,12 @@ scores a DR or oracle run: all the policies compared on one task meet the same e
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from norml.errors import NormlError
-from norml.statistics import interquartile_mean_ci, mean_and_half_width, per_task_mean_and_ci
+from norml.statistics import interquartile_mean_ci, per_task_mean_and_ci
 
 __all__ = [
     "AdaptationError",
@@ -34,9 +33,7 @@ __all__ = [
     "adaptation_summary",
     "cross_task_run",
     "evaluate_run",
-    "mean_and_half_width",
     "needs_adaptation",
-    "per_task_mean_and_ci",
 ]
 
 SCORE_STREAM = 2**31 - 1  # fold_in data of the scoring key: apart from every K
@@ -115,22 +112,10 @@ def evaluate_run(
 
 def _load(run_dir, checkpoint_step: int | None):
     """(state, config, checkpoint path) of a run's checkpoint (the latest for None)."""
+    from norml.run_dir import checkpoint_dir
     from norml.training import checkpoint
 
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        what = "is not a directory" if run_dir.exists() else "does not exist"
-        raise checkpoint.CheckpointError(f"run directory {str(run_dir)!r} {what}")
-    path = (
-        (run_dir / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(checkpoint_step))
-        if checkpoint_step is not None
-        else checkpoint.latest_dir(run_dir)
-    )
-    if not path.is_dir():
-        steps = checkpoint.available(run_dir)
-        raise checkpoint.CheckpointError(
-            f"no checkpoint at step {checkpoint_step} in {str(run_dir)!r}; available: {steps}"
-        )
+    path = checkpoint_dir(run_dir, checkpoint_step)
     state, config = checkpoint.load(path)
     return state, config, path
 

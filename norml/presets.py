@@ -12,7 +12,8 @@ from typing import Any
 
 from norml import envs
 from norml.algorithms import ALGORITHM_NAMES
-from norml.config import ConfigError, TrainConfig, apply_overrides, coerce, validate
+from norml.config import TrainConfig, apply_overrides, coerce, validate
+from norml.errors import ConfigError
 
 
 def _inner(lr: float, kind: str, **rest) -> dict[str, Any]:

@@ -280,7 +280,7 @@ def has_checkpoint(path: str | Path) -> bool:
     return (checkpoints_dir(path) / LATEST).is_file()
 
 
-def latest_dir(path: str | Path) -> Path:
+def _latest_dir(path: Path) -> Path:
     """The checkpoint directory `latest` points to; CheckpointError if there is none."""
     root = checkpoints_dir(path)
     pointer = root / LATEST
@@ -293,14 +293,22 @@ def latest_dir(path: str | Path) -> Path:
 
 
 def step_dir(path: str | Path, iteration: int) -> Path:
-    """The checkpoint directory of `iteration` (not checked)."""
+    """The checkpoint directory of `iteration` (not checked: where a checkpoint is written)."""
     return checkpoints_dir(path) / step_name(iteration)
 
 
 def checkpoint_dir(path: str | Path, iteration: int | None = None) -> Path:
-    """The latest checkpoint, or that of `iteration`; CheckpointError naming those there are if missing."""
+    """The run's latest checkpoint, or that of `iteration`: the one lookup of a checkpoint to read.
+
+    CheckpointError if `path` is not a directory, if it has no `latest`, or (naming those there
+    are) if it has no checkpoint of `iteration`.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        what = "is not a directory" if path.exists() else "does not exist"
+        raise CheckpointError(f"run directory {str(path)!r} {what}")
     if iteration is None:
-        return latest_dir(path)
+        return _latest_dir(path)
     step = step_dir(path, int(iteration))
     if not (step / CHECKPOINT_FILES[0]).is_file():
         have = ", ".join(map(str, available(path))) or "none"

@@ -22,10 +22,11 @@ import sys
 import time
 from pathlib import Path
 
+from norml import run_dir
 from norml.errors import NormlError
 from norml.figures import Run, find_runs
 
-RUN_FILES = ("config.json", "metrics.jsonl")
+RUN_FILES = (run_dir.CONFIG, run_dir.METRICS)
 FIGURE_SUFFIXES = (".json", ".md")
 
 
@@ -37,20 +38,18 @@ def copy_run(run: Run, dest: Path, checkpoints_mode: str) -> None:
     dest.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:  # both exist: find_runs has read them
         shutil.copy2(run.path / name, dest / name)
-    checkpoints = run.path / "checkpoints"
-    latest = checkpoints / "latest"
-    if not latest.is_file():
+    if not run_dir.has_checkpoint(run.path):
         return  # a run without a checkpoint yet: its metrics still count
     keep_all = checkpoints_mode == "all" or (checkpoints_mode == "auto" and run.config.keep_checkpoints == 0)
-    steps = sorted(p for p in checkpoints.iterdir() if p.is_dir() and p.name.startswith("step_"))
-    chosen = steps if keep_all else [checkpoints / latest.read_text().strip()]
-    out = dest / "checkpoints"
+    steps = [run_dir.checkpoint_dir(run.path, i) for i in run_dir.available(run.path)]
+    chosen = steps if keep_all else [run_dir.checkpoint_dir(run.path)]
+    out = run_dir.checkpoints_dir(dest)
     if out.exists():
         shutil.rmtree(out)
     out.mkdir()
     for step in chosen:
         shutil.copytree(step, out / step.name)
-    shutil.copy2(latest, out / "latest")
+    shutil.copy2(run_dir.checkpoints_dir(run.path) / run_dir.LATEST, out / run_dir.LATEST)
 
 
 def collect(src: Path, into: Path, commit: str | None, checkpoints_mode: str = "auto") -> dict:

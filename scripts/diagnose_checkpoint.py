@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from norml import run_dir
 from norml.learner import MetaLearner
 from norml.learner.advantages import normalize_advantages
 from norml.training import checkpoint
@@ -173,9 +174,9 @@ def main(argv=None) -> int:
     steps = {int(s) for s in args.steps.split(",") if s}
     with open(args.out, "a") as f:
         for run in args.runs:
-            for step in checkpoint.available(run):
+            for step in run_dir.available(run):
                 if not steps or step in steps:
-                    row = diagnose(run / checkpoint.CHECKPOINT_DIR / checkpoint.step_name(step))
+                    row = diagnose(run_dir.checkpoint_dir(run, step))
                     f.write(json.dumps(row) + "\n")
                     f.flush()
                     print(

@@ -28,6 +28,7 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 
+from norml import run_dir
 from norml.evaluation import evaluate_run
 from norml.learner import MetaLearner
 from norml.presets import LOCOMOTION_FAMILIES
@@ -37,7 +38,7 @@ from norml.training.programs import init_states
 
 def offset_against_drift(run: Path) -> tuple[float, float] | None:
     """(cosine, norm ratio) of the final offset against theta - theta_0, or None without an offset."""
-    state, config = checkpoint.load(checkpoint.latest_dir(run))
+    state, config = checkpoint.load(run_dir.checkpoint_dir(run))
     if "offset" not in state.params:
         return None
     start = init_states(MetaLearner.from_config(config), [config.seed])
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for family in args.families.split(","):
         for run in sorted((args.results / family).glob("*/seed_*")):
-            if (run / "checkpoints" / "latest").is_file():
+            if run_dir.has_checkpoint(run):
                 rows.append(seed_row(run))
     print(
         "| family | algo | seed | iterations | wall-clock | pre | theta + offset | post | offset vs theta - theta_0 |"

@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from norml import run_dir
 from norml.learner import MetaLearner
 from norml.training import checkpoint
 
@@ -28,7 +29,7 @@ def main(argv=None) -> int:
     parser.add_argument("--key", type=int, default=0, help="evaluation key (training's evaluations use their own)")
     args = parser.parse_args(argv)
     for run in args.runs:
-        state, config = checkpoint.load(checkpoint.latest_dir(run))
+        state, config = checkpoint.load(run_dir.checkpoint_dir(run))
         learner = MetaLearner.from_config(config)
         tasks = learner.env.heldout_tasks(config.eval_tasks)
         evaluate = jax.jit(lambda params, key, learner=learner, tasks=tasks: learner.evaluate(params, tasks, key))

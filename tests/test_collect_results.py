@@ -47,7 +47,8 @@ def _fake_run(root, keep, small_config):
     run = root / "exp" / "norml" / "seed_0"
     for step in ("step_000001", "step_000002"):
         (run / "checkpoints" / step).mkdir(parents=True)
-        (run / "checkpoints" / step / "arrays.npz").write_bytes(b"x")
+        for name in ("arrays.npz", "meta.json"):  # a complete checkpoint, as far as the copy can tell
+            (run / "checkpoints" / step / name).write_bytes(b"x")
     (run / "checkpoints" / "latest").write_text("step_000002")
     config = small_config(keep_checkpoints=keep)
     (run / "config.json").write_text(json.dumps({"config": config.to_dict()}))

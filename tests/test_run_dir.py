@@ -26,12 +26,6 @@ def _lines(rows):
 def test_errors_are_user_errors():
     assert issubclass(RunDirError, NormlError) and issubclass(RunDirError, ValueError)
     assert issubclass(CheckpointError, NormlError)
-    from norml.training import checkpoint
-    from norml.training.train import RunDirError as from_training
-    from norml.training.train import seed_dir
-
-    assert from_training is RunDirError and checkpoint.CheckpointError is CheckpointError
-    assert seed_dir is run_dir.seed_dir
 
 
 # ---------------------------------------------------------------------------------- config.json
@@ -143,19 +137,24 @@ def _fake_checkpoint(path, iteration, latest=True):
 def test_latest_iteration_and_checkpoint_dirs(tmp_path):
     assert run_dir.reached(tmp_path) is None and not run_dir.has_checkpoint(tmp_path)
     with pytest.raises(CheckpointError, match="no checkpoint in"):
-        run_dir.latest_dir(tmp_path)
+        run_dir.checkpoint_dir(tmp_path)
     _fake_checkpoint(tmp_path, 5)
     ten = _fake_checkpoint(tmp_path, 10)
     (run_dir.checkpoints_dir(tmp_path) / "step_000015").mkdir()  # incomplete: not counted
     (run_dir.checkpoints_dir(tmp_path) / "step_x").mkdir()
     assert run_dir.available(tmp_path) == [5, 10] and run_dir.reached(tmp_path) == 10
-    assert run_dir.latest_dir(tmp_path) == ten == run_dir.checkpoint_dir(tmp_path)
+    assert run_dir.checkpoint_dir(tmp_path) == ten
     assert run_dir.checkpoint_dir(tmp_path, 5) == run_dir.step_dir(tmp_path, 5)
     with pytest.raises(CheckpointError, match=r"no checkpoint at iteration 7 \(available: 5, 10\)"):
         run_dir.checkpoint_dir(tmp_path, 7)
     run_dir.set_latest(tmp_path, "step_000099")
     with pytest.raises(CheckpointError, match="points to a missing checkpoint"):
-        run_dir.latest_dir(tmp_path)
+        run_dir.checkpoint_dir(tmp_path)
+    with pytest.raises(CheckpointError, match=r"run directory '.*nowhere' does not exist"):
+        run_dir.checkpoint_dir(tmp_path / "nowhere", 5)
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(CheckpointError, match=r"run directory '.*a_file' is not a directory"):
+        run_dir.checkpoint_dir(tmp_path / "a_file")
 
 
 # ---------------------------------------------------------------------------------- seeds
@@ -178,7 +177,7 @@ def test_align_seeds_points_every_seed_at_the_newest_common_checkpoint(tmp_path)
         for i in steps:
             _fake_checkpoint(run_dir.seed_dir(tmp_path, s), i)
     assert run_dir.align_seeds(tmp_path, [0, 1]) == 10
-    assert {run_dir.latest_dir(run_dir.seed_dir(tmp_path, s)).name for s in (0, 1)} == {"step_000010"}
+    assert {run_dir.checkpoint_dir(run_dir.seed_dir(tmp_path, s)).name for s in (0, 1)} == {"step_000010"}
     _fake_checkpoint(run_dir.seed_dir(tmp_path, 2), 15)
     with pytest.raises(RunDirError, match="no checkpoint iteration common to all seeds"):
         run_dir.align_seeds(tmp_path, [0, 1, 2])

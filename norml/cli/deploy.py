@@ -120,7 +120,7 @@ def run_rollout(args) -> int:
 
     from norml import envs
     from norml.deploy import Agent, load
-    from norml.evaluation import mean_and_half_width
+    from norml.statistics import mean_and_half_width
 
     require_positive("--episodes", args.episodes)
     if args.video is not None:  # a bad path or a missing extra fails before anything runs

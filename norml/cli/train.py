@@ -70,7 +70,7 @@ def _resolve_resume(args, file_fields, overrides):
         raise CliError("--network and --seeds are fixed by the run being resumed; drop them")
     seeds = run_dir.seeds(out)  # None: a single run
     probe = run_dir.seed_dir(out, seeds[0]) if seeds else out
-    meta = checkpoint.read_meta(run_dir.latest_dir(probe))
+    meta = checkpoint.read_meta(run_dir.checkpoint_dir(probe))
     stored = checkpoint.config_of(meta)
     for key, value in (("env", args.env), ("algo", args.algo)):
         if value is not None and value != getattr(stored, key):

@@ -24,15 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from norml.envs import mujoco_backends
-from norml.envs.mujoco_backends import (  # noqa: F401  (re-exported: the cheetah's old public names)
-    BACKENDS,
-    MjxState,
-    SimOutput,
-    f32_to_f64_bits,
-    f64_bits_to_numpy,
-    numpy_to_f64_bits,
-    resolve_backend,
-)
 from norml.envs.mujoco_robot import (
     MujocoRobot,
     RobotSpec,

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from norml.envs.base import DelegatingEnv, Env, StepResult, clip_action
+from norml.envs.base import DelegatingEnv, Env, clip_action
 
 Array = jax.Array
 
@@ -311,6 +311,5 @@ __all__ = [
     "ObservationBias",
     "PerturbedEnv",
     "Perturbation",
-    "StepResult",
     "perturb",
 ]

@@ -133,8 +133,7 @@ def load_checkpoint(run: Run, step: int | None = None):
     from norml.training import checkpoint
 
     try:
-        path = run_dir.latest_dir(run.path) if step is None else run_dir.step_dir(run.path, step)
-        state, _ = checkpoint.load(path, run.config)
+        state, _ = checkpoint.load(run_dir.checkpoint_dir(run.path, step), run.config)
     except run_dir.CheckpointError as exc:
         raise FiguresError(str(exc)) from None
     return state, int(state.iteration)

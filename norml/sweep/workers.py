@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from norml.config import ConfigError, TrainConfig
+from norml.config import TrainConfig
+from norml.errors import ConfigError
 from norml.sweep.space import Range, SweepError, _distributions, import_optuna, make_sampler
 
 JOURNAL_NAME = "study.journal"
@@ -229,7 +230,8 @@ def _uncounted(study, optuna) -> int:
 def run_trial(spec: SweepSpec, params: dict[str, float], number: int) -> tuple[float | None, dict[str, Any]]:
     """Train one trial; returns (objective or None if it failed, user attributes)."""
     from norml.config import validate
-    from norml.training.train import NonFiniteError, train
+    from norml.errors import NonFiniteError
+    from norml.training.train import train
 
     run_dir = Path(spec.out_dir) / "trials" / f"{number:03d}"
     attrs: dict[str, Any] = {"run_dir": str(run_dir)}

@@ -1,6 +1,6 @@
 """Checkpoints of the full training state: arrays in .npz, everything else in JSON.
 
-Layout of a run directory's `checkpoints/` (owned by norml.run_dir, whose names are re-exported here):
+Layout of a run directory's `checkpoints/` (its names and lookup are norml.run_dir's):
     step_000010/arrays.npz   every leaf of TrainState (params, Adam state, RNG key data), by path
     step_000010/meta.json    iteration, config, package version, leaf shapes/dtypes, sha256 of arrays
     latest                   the name of the newest complete checkpoint (replaced atomically)
@@ -28,37 +28,26 @@ import norml
 from norml.config import TrainConfig
 from norml.fsutil import write_bytes_synced, write_dir_atomic
 from norml.learner import MetaLearner, TrainState
-from norml.run_dir import CHECKPOINTS as CHECKPOINT_DIR
 from norml.run_dir import (
     LATEST,
     STEP_PREFIX,
     CheckpointError,
     RunDirError,
-    available,
     checkpoints_dir,
     has_checkpoint,
-    latest_dir,
     os_reason,
     set_latest,
     step_dir,
-    step_name,
 )
 
 __all__ = [
-    "CHECKPOINT_DIR",
     "FORMAT_VERSION",
-    "LATEST",
-    "CheckpointError",
-    "available",
     "config_of",
     "decode_tree",
     "encode_tree",
-    "latest_dir",
     "load",
     "read_meta",
     "save",
-    "set_latest",
-    "step_name",
 ]
 
 FORMAT_VERSION = 1

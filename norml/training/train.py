@@ -27,21 +27,11 @@ from norml import parallel, run_dir
 from norml.config import TrainConfig
 from norml.errors import NonFiniteError, Preempted, ProcessLost, ShardingError
 from norml.learner import MetaLearner, TrainState
-
-# the run directory's names, importable from here as before
-from norml.run_dir import RECORDED_PACKAGES as RECORDED_PACKAGES
-from norml.run_dir import RunDirError as RunDirError
-from norml.run_dir import package_versions as package_versions
-from norml.run_dir import run_metadata as run_metadata
-from norml.run_dir import seed_dir as seed_dir
+from norml.run_dir import RunDirError, seed_dir
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
 from norml.training.profile import make_profiler
-from norml.training.programs import COMPILER_OPTIONS as COMPILER_OPTIONS
-from norml.training.programs import EVAL_SEED as EVAL_SEED
-from norml.training.programs import init_states, make_chunk_runner, seed_state
-from norml.training.programs import make_evaluator as make_evaluator
-from norml.training.programs import over_seeds as over_seeds
+from norml.training.programs import init_states, make_chunk_runner, make_evaluator, seed_state
 from norml.training.session import StopRequest, session
 
 # checked in this order: the first non-finite quantity of an iteration is the one reported
@@ -203,7 +193,7 @@ def _open_run(
         return None, []
     if out is None:
         raise RunDirError("resume needs the run directory")
-    state, _ = checkpoint.load(run_dir.latest_dir(out), config)
+    state, _ = checkpoint.load(run_dir.checkpoint_dir(out), config)
     kept = run_dir.metrics_for_resume(out, int(state.iteration), cut=writer)
     if writer:
         write_run_metadata(out, config)  # overrides given on resume are recorded

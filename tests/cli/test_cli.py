@@ -270,7 +270,7 @@ def test_every_subcommand_dispatches_through_its_func_default():
 def test_an_error_from_any_command_is_one_line_with_its_exit_code(monkeypatch, capsys):
     from norml.cli import presets
     from norml.errors import NonFiniteError, NormlError
-    from norml.training.checkpoint import CheckpointError
+    from norml.run_dir import CheckpointError
 
     cases = (
         (NormlError("bad input, and how to fix it"), 2),
@@ -292,9 +292,8 @@ def test_user_facing_errors_are_norml_errors_and_value_errors():
     from norml.errors import ConfigError, NonFiniteError, NormlError, UnknownEnvError
     from norml.experiments import ExperimentError
     from norml.figures import FiguresError
+    from norml.run_dir import CheckpointError, RunDirError
     from norml.sweep import SweepError
-    from norml.training.checkpoint import CheckpointError
-    from norml.training.train import RunDirError
 
     user_errors = (ConfigError, UnknownEnvError, CheckpointError, RunDirError, DeployError, FiguresError)
     for cls in (*user_errors, ExperimentError, SweepError):

@@ -24,6 +24,7 @@ import pytest
 import norml  # noqa: F401  (registers the Gymnasium ids)
 from norml import envs
 from norml.envs import halfcheetah as hc
+from norml.envs import mujoco_backends
 from norml.networks import GaussianPolicy
 from norml.rollouts import rollout_tasks
 
@@ -31,7 +32,7 @@ from norml.rollouts import rollout_tasks
 def decoded(state) -> tuple[np.ndarray, np.ndarray]:
     """(qpos, qvel) float64 from a mujoco-batch env state."""
     lay = hc.MujocoBatchBackend().layout
-    row = hc.f64_bits_to_numpy(np.asarray(state.sim))
+    row = mujoco_backends.f64_bits_to_numpy(np.asarray(state.sim))
     return row[..., lay.qpos : lay.qpos + hc.NQ], row[..., lay.qvel : lay.qvel + hc.NV]
 
 
@@ -239,9 +240,9 @@ def test_float64_bits_encoding_is_exact():
     x = jnp.concatenate(
         [jnp.array([0.0, -0.0, 1.0, -2.5, 3e38, 1.2e-38]), jax.random.normal(jax.random.key(0), (1000,))]
     )
-    bits = jax.jit(hc.f32_to_f64_bits)(x[None])[0]
-    np.testing.assert_array_equal(hc.f64_bits_to_numpy(np.asarray(bits)), np.asarray(x).astype(np.float64))
-    assert np.signbit(hc.f64_bits_to_numpy(np.asarray(bits))[1])
+    bits = jax.jit(mujoco_backends.f32_to_f64_bits)(x[None])[0]
+    np.testing.assert_array_equal(mujoco_backends.f64_bits_to_numpy(np.asarray(bits)), np.asarray(x).astype(np.float64))
+    assert np.signbit(mujoco_backends.f64_bits_to_numpy(np.asarray(bits))[1])
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")  # unbounded, as gymnasium's own

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from norml import envs
-from norml.config import ConfigError, TrainConfig, coerce, validate
+from norml.config import TrainConfig, coerce, validate
 from norml.envs import registry
 from norml.envs.perturbations import ActuatorGain, GainParams, perturb
 from norml.envs.point import PointMassEnv
+from norml.errors import ConfigError
 from norml.presets import resolve_config
 
 TOY_MODULE = """

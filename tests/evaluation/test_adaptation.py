@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from norml import envs
-from norml.config import ConfigError
 from norml.envs.single_task import SingleTaskEnv
+from norml.errors import ConfigError
 from norml.evaluation import (
     AdaptationError,
     adaptation_bounds,

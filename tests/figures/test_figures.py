@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from norml import run_dir
 from norml.cli import main
 from norml.figures import find_runs, learning_curve_data, make_figures
 from norml.learner import MetaLearner
@@ -48,8 +49,8 @@ def load(out, name):
     return json.loads((out / f"{name}.json").read_text())
 
 
-def metrics(run_dir):
-    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+def metrics(path):
+    return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
 def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
@@ -67,8 +68,8 @@ def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
     assert not list(figs.glob("pitch_*"))
 
 
-def eval_rows(run_dir):
-    return {r["iteration"]: r["eval_post_return"] for r in metrics(run_dir) if "eval_post_return" in r}
+def eval_rows(path):
+    return {r["iteration"]: r["eval_post_return"] for r in metrics(path) if "eval_post_return" in r}
 
 
 def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_rows(runs, figs):
@@ -129,7 +130,7 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_confi
     np.testing.assert_allclose(d["next_state"], s_next, atol=1e-6)
     learner = MetaLearner.from_config(small_config(SMALL, algo="norml"))
     for c in d["checkpoints"]:
-        state, _ = checkpoint.load(runs / "norml" / "seed_0" / "checkpoints" / checkpoint.step_name(c["iteration"]))
+        state, _ = checkpoint.load(run_dir.checkpoint_dir(runs / "norml" / "seed_0", c["iteration"]))
         direct = learner.advantage_net(
             state.params["advantage"],
             jnp.zeros((360, 2)),

@@ -74,7 +74,7 @@ def test_two_workers_fill_one_study(sweep, capsys):
         assert {k: config[k] for k in t.params} == t.params and config["seed"] == 5 and config["num_tasks"] == 2
     # the seeded random sampler: trial n's parameters depend on (seed, n) only, not on the workers
     from norml.presets import resolve_config
-    from norml.sweep import _distributions, default_space, make_sampler
+    from norml.sweep.space import _distributions, default_space, make_sampler
 
     base = resolve_config("point-shaped", "norml", {}, {"seed": 5})
     alone = optuna.create_study(sampler=make_sampler("random", 5, worker=7))

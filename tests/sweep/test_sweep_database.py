@@ -161,7 +161,7 @@ def test_two_sweep_commands_share_one_postgres_study(fresh_database, tmp_path):
     assert not ran["a"] & ran["b"] and ran["a"] | ran["b"] >= {0, 1, 2, 3, 4, 5} and ran["a"] and ran["b"]
     # the seeded random sampler gives trial n the same values, whichever machine ran it
     from norml.presets import resolve_config
-    from norml.sweep import _distributions, default_space, make_sampler
+    from norml.sweep.space import _distributions, default_space, make_sampler
 
     base = resolve_config("point-shaped", "norml", {}, {"seed": 3})
     alone = optuna.create_study(sampler=make_sampler("random", 3, worker=0))
@@ -173,6 +173,7 @@ def test_schema_race_is_retried_other_errors_are_not(monkeypatch):
     if optuna is None:
         pytest.skip("optuna is not installed")
     from norml import sweep
+    from norml.sweep import workers
 
     calls = []
 
@@ -187,7 +188,7 @@ def test_schema_race_is_retried_other_errors_are_not(monkeypatch):
 
     monkeypatch.setattr(optuna.storages, "RDBStorage", Storage)
     monkeypatch.setattr(time, "sleep", lambda s: None)
-    assert isinstance(sweep._open_database(optuna, "postgresql://x/y"), Storage) and len(calls) == 3
+    assert isinstance(workers._open_database(optuna, "postgresql://x/y"), Storage) and len(calls) == 3
 
     def refuse(url, **kwargs):
         calls.append(url)

@@ -7,9 +7,10 @@ import jax
 import numpy as np
 import pytest
 
+from norml import run_dir
 from norml.cli import main
-from norml.evaluation import mean_and_half_width
 from norml.presets import resolve_config
+from norml.statistics import mean_and_half_width
 from norml.training import checkpoint, train
 from norml.training.loggers import is_timing_key
 
@@ -24,10 +25,10 @@ SMALL = dict(
 )
 
 
-def rows(run_dir):
+def rows(path):
     return [
         {k: v for k, v in json.loads(line).items() if not is_timing_key(k)}
-        for line in (run_dir / "metrics.jsonl").read_text().splitlines()
+        for line in (path / "metrics.jsonl").read_text().splitlines()
     ]
 
 
@@ -52,7 +53,7 @@ def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path, small
 
     with pytest.raises(Crash):
         train(small_config(SMALL), out, on_chunk=crash_after_25)
-    assert checkpoint.available(out) == [10, 20]
+    assert run_dir.available(out) == [10, 20]
     assert len(rows(out)) == 25  # rows 21-25 were written after the last checkpoint
     resumed = train(small_config(SMALL), out, resume=True)
     assert rows(out) == rows(full_dir)
@@ -77,7 +78,7 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
     from scipy import stats
 
     from norml.learner import MetaLearner
-    from norml.training.train import EVAL_SEED, make_evaluator
+    from norml.training.programs import EVAL_SEED, make_evaluator
 
     _, result = uninterrupted
     learner = MetaLearner.from_config(small_config(SMALL))
@@ -125,15 +126,15 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
     with pytest.raises(Crash):
         checkpoint.save(out, full.state, config)
     monkeypatch.setattr(checkpoint, "write_file", real_write)
-    assert checkpoint.latest_dir(out).name == "step_000020"
-    assert checkpoint.available(out) == [20]
-    state, _ = checkpoint.load(checkpoint.latest_dir(out), config)
+    assert run_dir.checkpoint_dir(out).name == "step_000020"
+    assert run_dir.available(out) == [20]
+    state, _ = checkpoint.load(run_dir.checkpoint_dir(out), config)
     assert int(state.iteration) == 20
 
 
 def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupted, tmp_path):
     full_dir, _ = uninterrupted
-    latest = checkpoint.latest_dir(full_dir)
+    latest = run_dir.checkpoint_dir(full_dir)
 
     def copy():
         import shutil
@@ -146,23 +147,23 @@ def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupt
     data = bytearray((flipped / "arrays.npz").read_bytes())
     data[len(data) // 2] ^= 0xFF
     (flipped / "arrays.npz").write_bytes(bytes(data))
-    with pytest.raises(checkpoint.CheckpointError, match="corrupted or was modified"):
+    with pytest.raises(run_dir.CheckpointError, match="corrupted or was modified"):
         checkpoint.load(flipped)
 
     other_env = copy()
     meta = json.loads((other_env / "meta.json").read_text())
-    with pytest.raises(checkpoint.CheckpointError, match="is for algo 'norml', not 'maml'"):
+    with pytest.raises(run_dir.CheckpointError, match="is for algo 'norml', not 'maml'"):
         checkpoint.load(other_env, resolve_config("point-shaped", "maml"))
     meta["config"]["policy_hidden"] = [7]  # a different architecture: the arrays no longer fit
     (other_env / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(checkpoint.CheckpointError, match="expected float32"):
+    with pytest.raises(run_dir.CheckpointError, match="expected float32"):
         checkpoint.load(other_env)
 
     future = copy()
     meta = json.loads((future / "meta.json").read_text())
     meta["format_version"] = 99
     (future / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(checkpoint.CheckpointError, match="format 99"):
+    with pytest.raises(run_dir.CheckpointError, match="format 99"):
         checkpoint.load(future)
 
     class Payload:
@@ -175,7 +176,7 @@ def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupt
     meta = json.loads((evil / "meta.json").read_text())
     meta["arrays_sha256"] = __import__("hashlib").sha256(blob).hexdigest()  # even with a matching hash
     (evil / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(checkpoint.CheckpointError, match="not a plain array archive"):
+    with pytest.raises(run_dir.CheckpointError, match="not a plain array archive"):
         checkpoint.load(evil)
     assert not (tmp_path / "pwned").exists()
 
@@ -222,7 +223,10 @@ def test_cli_resume_and_eval(tmp_path, capsys):
     assert "theta + offset" not in printed and "offset_return" not in report["results"][0]  # maml has no offset
     assert main(["eval", str(tmp_path / "nothing")]) == 2
     assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
+    assert capsys.readouterr().err.count(f"run directory {str(tmp_path / 'nothing')!r} does not exist") == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "--resume", str(tmp_path / "empty")]) == 2
+    assert "no checkpoint in" in capsys.readouterr().err
 
 
 def test_confidence_interval_against_a_known_distribution():

@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from norml import run_dir
 from norml.cli import main
+from norml.errors import NonFiniteError
 from norml.learner import MetaLearner
 from norml.presets import resolve_config
 from norml.training import checkpoint, programs, train
-from norml.training.train import NonFiniteError
 
 
 @pytest.fixture
@@ -46,8 +47,8 @@ def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_it
         train(small_config(SMALL), out)
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == list(range(1, 13))  # the good iterations only
-    assert checkpoint.available(out) == [5, 10]
-    state, _ = checkpoint.load(checkpoint.latest_dir(out))
+    assert run_dir.available(out) == [5, 10]
+    state, _ = checkpoint.load(run_dir.checkpoint_dir(out))
     assert int(state.iteration) == 10
 
 
@@ -184,7 +185,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
         if not killed:
             break
         kills += 1
-        assert checkpoint.latest_dir(out).is_dir()  # a current, complete checkpoint after every kill
+        assert run_dir.checkpoint_dir(out).is_dir()  # a current, complete checkpoint after every kill
     assert kills == 6
     from norml.training.loggers import is_timing_key
 
@@ -192,7 +193,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
         {k: v for k, v in json.loads(line).items() if not is_timing_key(k)} for line in metrics.read_text().splitlines()
     ]
     assert rows == [{k: v for k, v in m.items() if not is_timing_key(k)} for m in reference.metrics]
-    state, _ = checkpoint.load(checkpoint.latest_dir(out))
+    state, _ = checkpoint.load(run_dir.checkpoint_dir(out))
     for a, b in zip(
         jax.tree_util.tree_leaves(state.params), jax.tree_util.tree_leaves(reference.state.params), strict=True
     ):

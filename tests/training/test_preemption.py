@@ -81,8 +81,8 @@ def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterr
     assert (caught.value.signum, caught.value.iteration, caught.value.out_dir) == (signal.SIGTERM, 6, out)
     assert caught.value.exit_code == 143 and "SIGTERM" in str(caught.value) and f"--resume {out}" in str(caught.value)
     assert signal.getsignal(signal.SIGTERM) is before  # the handler was only there for the training
-    assert checkpoint.available(out) == [6]  # not a checkpoint_every boundary: the iteration reached
-    assert int(checkpoint.load(checkpoint.latest_dir(out))[0].iteration) == 6
+    assert run_dir.available(out) == [6]  # not a checkpoint_every boundary: the iteration reached
+    assert int(checkpoint.load(run_dir.checkpoint_dir(out))[0].iteration) == 6
     assert [r["iteration"] for r in _rows(out)] == list(range(1, 7))
     resumed = train(small_config(SMALL), out, resume=True)
     assert _rows(out) == _untimed(reference.metrics)
@@ -98,7 +98,7 @@ def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(
         train_seeds(config, [0, 1], out, on_chunk=_signal_after(3, signal.SIGINT))
     assert (caught.value.iteration, caught.value.out_dir, caught.value.exit_code) == (3, out, 130)
     for seed in (0, 1):
-        assert checkpoint.available(out / f"seed_{seed}") == [3]
+        assert run_dir.available(out / f"seed_{seed}") == [3]
     resumed = train_seeds(config, [0, 1], out, resume=True)
     for seed, a, b in zip((0, 1), resumed, whole, strict=True):
         assert _rows(out / f"seed_{seed}") == _rows(tmp_path / "whole" / f"seed_{seed}")
@@ -111,7 +111,7 @@ def test_a_second_signal_aborts_without_the_stop_checkpoint(tmp_path, small_conf
     before = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):  # Ctrl-C's own handler is back after the first one
         train(small_config(SMALL), out, on_chunk=_signal_after(3, signal.SIGINT, signal.SIGINT))
-    assert checkpoint.available(out) == []
+    assert run_dir.available(out) == []
     assert signal.getsignal(signal.SIGINT) is before
 
 
@@ -119,13 +119,13 @@ def test_an_ignored_sigint_stays_ignored(tmp_path, small_config, sigint_handler)
     # as under `nohup norml train ... &`: Ctrl-C at the terminal must not reach the training
     sigint_handler(signal.SIG_IGN)
     result = train(small_config(SMALL, iterations=6), tmp_path / "run", on_chunk=_signal_after(3, signal.SIGINT))
-    assert len(result.metrics) == 6 and checkpoint.available(tmp_path / "run") == [6]
+    assert len(result.metrics) == 6 and run_dir.available(tmp_path / "run") == [6]
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_a_signal_in_the_last_chunk_ends_the_run_normally(tmp_path, small_config):
     result = train(small_config(SMALL, iterations=6), tmp_path / "run", on_chunk=_signal_after(6, signal.SIGTERM))
-    assert len(result.metrics) == 6 and checkpoint.available(tmp_path / "run") == [6]
+    assert len(result.metrics) == 6 and run_dir.available(tmp_path / "run") == [6]
 
 
 # ----------------------------------------------------------------------------- the command line
@@ -184,11 +184,11 @@ def test_cli_sigterm_exits_143_with_a_checkpoint_and_resume_is_exact(tmp_path, c
     reached = _lines(out / "metrics.jsonl")
     assert 12 <= reached < 60 and reached % 5 == 0  # the chunk that was running finished
     assert f"SIGTERM: training stopped after iteration {reached}" in err and "--resume" in err
-    assert checkpoint.available(out) == [reached]
+    assert run_dir.available(out) == [reached]
     assert main(["train", "--resume", str(out), "--quiet"]) == 0
     capsys.readouterr()
     assert _rows(out) == _untimed(reference.metrics)
-    state, _ = checkpoint.load(checkpoint.latest_dir(out))
+    state, _ = checkpoint.load(run_dir.checkpoint_dir(out))
     _assert_same_params(state.params, reference.state.params)
 
 

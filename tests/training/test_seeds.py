@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
+from norml import run_dir
 from norml.cli import main
 from norml.cli.common import CliError, parse_seeds
-from norml.training import checkpoint
 from norml.training.loggers import is_timing_key
 from norml.training.train import train, train_seeds
 
@@ -29,7 +29,7 @@ def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path, small
     for seed in (0, 5):
         run = tmp_path / "multi" / f"seed_{seed}"
         assert json.loads((run / "config.json").read_text())["config"]["seed"] == seed
-        assert checkpoint.available(run) == [4, 8]
+        assert run_dir.available(run) == [4, 8]
 
 
 def test_cli_seeds_and_resume_together(tmp_path, capsys):

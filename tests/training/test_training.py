@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from norml.presets import resolve_config
+from norml.run_dir import package_versions
 from norml.training import train
 from norml.training.loggers import is_timing_key
-from norml.training.train import package_versions
 
 
 def strip_timing(metrics):
@@ -119,7 +119,7 @@ def test_training_program_calls_no_lapack_kernel(env, algo):
     import jax
 
     from norml.learner import MetaLearner
-    from norml.training.train import make_chunk_runner
+    from norml.training.programs import make_chunk_runner
 
     config = resolve_config(env, algo, overrides={"num_tasks": 2, "rollouts_per_task": 2, "horizon": 5})
     learner = MetaLearner.from_config(config)
