@@ -25,17 +25,9 @@ from norml.envs.perturbations import (
     perturb,
 )
 from norml.envs.point import PointMassEnv, PointTask, point_env
-from norml.envs.registry import (
-    FIGURE_KINDS,
-    EnvSpec,
-    GymnasiumSpec,
-    env_defaults,
-    make,
-    names,
-    register,
-    spec,
-)
+from norml.envs.registry import FIGURE_KINDS, EnvSpec, env_defaults, make, names, register, spec
 from norml.errors import UnknownEnvError
+from norml.gymnasium_registry import GYMNASIUM, GymnasiumSpec
 
 
 def _halfcheetah(sim_backend: str = "auto", sim_threads: int = 0) -> Env:
@@ -45,19 +37,15 @@ def _halfcheetah(sim_backend: str = "auto", sim_threads: int = 0) -> Env:
 
 
 _POINT_FIGURES = ("point-trajectories", "point-advantage")
-# The built-in families, with the reference's batch sizes (horizons and discounts are the envs' own).
+# The built-in families, with the reference's batch sizes (horizons and discounts are the envs' own)
+# and their Gymnasium ids (norml.gymnasium_registry.GYMNASIUM, the one table of them).
 for _sparse in (False, True):
+    _name = "point-sparse" if _sparse else "point-shaped"
     register(
-        "point-sparse" if _sparse else "point-shaped",
+        _name,
         functools.partial(point_env, sparse=_sparse),
         defaults=dict(num_tasks=10, rollouts_per_task=25),
-        gymnasium=GymnasiumSpec(
-            "norml/MovePoint-v0",
-            "norml.envs.gymnasium_envs:MovePointEnv",
-            {"sparse": _sparse},
-            "rotation",
-            "action rotation in radians",
-        ),
+        gymnasium=GYMNASIUM[_name],
         figures=_POINT_FIGURES,
         description=f"point agent, rotated actions, {'sparse' if _sparse else 'shaped'} reward (paper section 6)",
     )
@@ -65,13 +53,7 @@ register(
     "cartpole-sensor",
     cartpole_sensor_env,
     defaults=dict(num_tasks=10, rollouts_per_task=25),
-    gymnasium=GymnasiumSpec(
-        "norml/CartpoleSensorBias-v0",
-        "norml.envs.gymnasium_envs:CartpoleSensorBiasEnv",
-        {},
-        "bias",
-        "pole-angle sensor bias in radians",
-    ),
+    gymnasium=GYMNASIUM["cartpole-sensor"],
     description="cartpole with a biased pole-angle sensor (paper section 7.1)",
 )
 register(
@@ -79,13 +61,7 @@ register(
     _halfcheetah,
     # the cheetah has two tasks: evaluate both, each with K = 50 rollouts
     defaults=dict(num_tasks=4, rollouts_per_task=50, eval_tasks=2),
-    gymnasium=GymnasiumSpec(
-        "norml/HalfCheetahMotor-v0",
-        "norml.envs.gymnasium_cheetah:HalfCheetahMotorEnv",
-        {},
-        "swap",
-        "1 = thigh motors swapped, 0 = not",
-    ),
+    gymnasium=GYMNASIUM["halfcheetah-motor"],
     figures=("pitch",),
     description="half cheetah with swapped hips (paper section 7.2)",
 )
@@ -106,31 +82,18 @@ def _locomotion(factory: str):
 # Gymnasium's v5 robots (norml.envs.locomotion); two tasks per swap family: evaluate both
 _SWAP_DEFAULTS = dict(num_tasks=4, rollouts_per_task=20, eval_tasks=2)
 _SENSOR_DEFAULTS = dict(num_tasks=8, rollouts_per_task=20, eval_tasks=4)
-for _name, _factory, _id, _defaults, _description in (
-    ("ant-swap", "ant_swap_env", "AntSwap", _SWAP_DEFAULTS, "Ant-v5 with legs 1 and 2 exchanging actuators"),
-    ("hopper-swap", "hopper_swap_env", "HopperSwap", _SWAP_DEFAULTS, "Hopper-v5 with thigh and foot swapped"),
-    ("walker-swap", "walker_swap_env", "WalkerSwap", _SWAP_DEFAULTS, "Walker2d-v5 with the thighs swapped"),
-    ("hopper-sensor", "hopper_sensor_env", "HopperSensor", _SENSOR_DEFAULTS, "Hopper-v5, thigh-angle sensor bias"),
-    ("walker-sensor", "walker_sensor_env", "WalkerSensor", _SENSOR_DEFAULTS, "Walker2d-v5, thigh-angle sensor bias"),
-    ("ant-reverse", "ant_reverse_env", "AntReverse", _SWAP_DEFAULTS, "Ant-v5, every actuator reversed in half"),
-    (
-        "hopper-reverse",
-        "hopper_reverse_env",
-        "HopperReverse",
-        _SWAP_DEFAULTS,
-        "Hopper-v5, every actuator reversed in half the tasks",
-    ),
-    (
-        "walker-reverse",
-        "walker_reverse_env",
-        "WalkerReverse",
-        _SWAP_DEFAULTS,
-        "Walker2d-v5, every actuator reversed in half the tasks",
-    ),
+for _name, _factory, _defaults, _description in (
+    ("ant-swap", "ant_swap_env", _SWAP_DEFAULTS, "Ant-v5 with legs 1 and 2 exchanging actuators"),
+    ("hopper-swap", "hopper_swap_env", _SWAP_DEFAULTS, "Hopper-v5 with thigh and foot swapped"),
+    ("walker-swap", "walker_swap_env", _SWAP_DEFAULTS, "Walker2d-v5 with the thighs swapped"),
+    ("hopper-sensor", "hopper_sensor_env", _SENSOR_DEFAULTS, "Hopper-v5, thigh-angle sensor bias"),
+    ("walker-sensor", "walker_sensor_env", _SENSOR_DEFAULTS, "Walker2d-v5, thigh-angle sensor bias"),
+    ("ant-reverse", "ant_reverse_env", _SWAP_DEFAULTS, "Ant-v5, every actuator reversed in half"),
+    ("hopper-reverse", "hopper_reverse_env", _SWAP_DEFAULTS, "Hopper-v5, every actuator reversed in half the tasks"),
+    ("walker-reverse", "walker_reverse_env", _SWAP_DEFAULTS, "Walker2d-v5, every actuator reversed in half the tasks"),
     (
         "halfcheetah-reverse",
         "halfcheetah_reverse_env",
-        "HalfCheetahReverse",
         _SWAP_DEFAULTS,
         "half cheetah, every actuator reversed in half the tasks",
     ),
@@ -139,7 +102,7 @@ for _name, _factory, _id, _defaults, _description in (
         _name,
         _locomotion(_factory),
         defaults=_defaults,
-        gymnasium=f"norml/{_id}-v0",
+        gymnasium=GYMNASIUM[_name],
         description=_description,
     )
 

@@ -1,7 +1,7 @@
 """The env registry: one registration carries everything the rest of norml needs about an env.
 
     from norml import envs
-    envs.register("my-reach", MyReachEnv, defaults={"num_tasks": 8}, gymnasium_id="my/Reach-v0")
+    envs.register("my-reach", MyReachEnv, defaults={"num_tasks": 8}, gymnasium="my/Reach-v0")
     env = envs.make("my-reach", goal_radius=0.2)   # factory(**env_kwargs)
 
 Names resolve in this order: registered names; `MODULE:NAME`, which imports MODULE (whose import
@@ -26,6 +26,7 @@ from typing import Any
 
 from norml.envs.base import Env
 from norml.errors import UnknownEnvError
+from norml.gymnasium_registry import GymnasiumSpec, register_id
 
 ENTRY_POINT_GROUP = "norml.envs"
 # The figure kinds beyond those every env has (learning curves, adaptation vs rollouts, report).
@@ -34,23 +35,6 @@ FIGURE_KINDS = (
     "point-advantage",  # A_psi over the action angle: 2-D actions on a point-like agent
     "pitch",  # a "pitch" entry in the env's StepResult.info (the half cheetah's body angle)
 )
-
-
-@dataclass(frozen=True)
-class GymnasiumSpec:
-    """How `norml rollout` reaches the env through Gymnasium.
-
-    `entry_point` None registers norml's generic adapter (`norml.envs.gymnasium_adapter`), which
-    steps the functional env itself. `kwargs` go to `gymnasium.make` (with the task); `task_kwarg`
-    is the keyword that takes the task, and `task_meaning` says in which units (shown by
-    `norml rollout --help`).
-    """
-
-    id: str
-    entry_point: str | None = None
-    kwargs: Mapping[str, Any] = field(default_factory=dict)
-    task_kwarg: str = "task"
-    task_meaning: str = "the task's values, in order (comma-separated)"
 
 
 @dataclass(frozen=True)
@@ -121,29 +105,8 @@ def register(
             raise UnknownEnvError(f"env {name!r} is already registered (pass replace=True to replace it)")
         _REGISTRY[name] = spec
     if gymnasium is not None:
-        _register_with_gymnasium(spec)
+        register_id(name, gymnasium)
     return spec
-
-
-def gymnasium_entry(spec: EnvSpec) -> tuple[str, dict[str, Any]]:
-    """(entry point, kwargs) under which `spec`'s Gymnasium id is registered."""
-    assert spec.gymnasium is not None
-    if spec.gymnasium.entry_point is None:  # the generic adapter, told which env it steps
-        return "norml.envs.gymnasium_adapter:FunctionalGymEnv", {"env": spec.name}
-    return spec.gymnasium.entry_point, {}  # a hand-written Gymnasium env
-
-
-def _register_with_gymnasium(spec: EnvSpec) -> None:
-    try:
-        import gymnasium
-    except ImportError:  # Gymnasium is only needed for the Gymnasium API, not for training
-        return
-    assert spec.gymnasium is not None
-    entry, kwargs = gymnasium_entry(spec)
-    existing = gymnasium.registry.get(spec.gymnasium.id)
-    if existing is None or (existing.entry_point, existing.kwargs) != (entry, kwargs):
-        # no max_episode_steps: each env truncates at its own horizon
-        gymnasium.register(id=spec.gymnasium.id, entry_point=entry, kwargs=kwargs)
 
 
 def _load_entry_points() -> None:

@@ -12,7 +12,7 @@ from gymnasium.envs.classic_control import CartPoleEnv
 from gymnasium.utils.env_checker import check_env
 
 import norml  # noqa: F401  (registers the norml/... ids)
-from norml.gymnasium_registry import GYMNASIUM_ENVS, register_gymnasium_envs
+from norml.gymnasium_registry import GYMNASIUM, register_gymnasium_envs
 
 DEG = math.pi / 180
 POINT = "norml/MovePoint-v0"
@@ -45,10 +45,11 @@ def test_registration_is_idempotent_and_light():
     register_gymnasium_envs()
     register_gymnasium_envs()
     assert dict(gymnasium.registry) == before
-    assert set(GYMNASIUM_ENVS) <= set(gymnasium.registry)
-    # `import norml` registers without importing MuJoCo (or JAX)
+    assert {spec.id for spec in GYMNASIUM.values()} <= set(gymnasium.registry)
+    # `import norml` registers every built-in id without importing MuJoCo (or JAX)
+    ids = sorted({spec.id for spec in GYMNASIUM.values()})
     code = (
-        "import sys, norml, gymnasium; assert 'norml/MovePoint-v0' in gymnasium.registry; "
+        f"import sys, norml, gymnasium; assert all(i in gymnasium.registry for i in {ids!r}); "
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'jax')))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -138,18 +138,23 @@ def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkey
         gymnasium.make("toytest/ToyGym-v0", task=[1.0])
 
 
-def test_the_light_gymnasium_table_agrees_with_the_registrations():
-    """`import norml` registers the built-in Gymnasium ids from a table without importing JAX."""
-    from norml.envs.registry import gymnasium_entry
-    from norml.gymnasium_registry import GYMNASIUM_ENVS
+def test_the_built_in_gymnasium_ids_come_from_the_one_table():
+    """`import norml` registers the built-in Gymnasium ids from a table without importing JAX;
+    the env registrations take theirs from the same table, and no built-in names another."""
+    import gymnasium
 
-    built_in = {}
-    for name in envs.names():
-        spec = envs.spec(name)
-        if spec.gymnasium is not None and spec.gymnasium.id.startswith("norml/"):
-            built_in[spec.gymnasium.id] = gymnasium_entry(spec)
-    # every built-in id, the locomotion families' generic adapters among them, exists after `import norml`
-    assert built_in == GYMNASIUM_ENVS
+    from norml.gymnasium_registry import GYMNASIUM, gymnasium_entry
+
+    built_in = {
+        name: envs.spec(name).gymnasium
+        for name in envs.names()
+        if envs.spec(name).gymnasium is not None and envs.spec(name).gymnasium.id.startswith("norml/")
+    }
+    assert built_in == GYMNASIUM
+    for name, gym in GYMNASIUM.items():
+        assert envs.spec(name).gymnasium is gym
+        registered = gymnasium.registry[gym.id]
+        assert (registered.entry_point, registered.kwargs) == gymnasium_entry(name, gym)
 
 
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
