@@ -124,14 +124,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """The config of a stored dict (config.json's "config"), checked field by field.
-
-        Runs written before env options moved into env_kwargs (cartpole_reference_observation,
-        sim_backend, sim_threads) load as the same config in today's fields.
-        """
+        """The config of a stored dict (config.json's "config"), checked field by field."""
         if not isinstance(data, dict):
             raise ConfigError(f"a config must be an object of field: value pairs, got {type(data).__name__}")
-        return validate(apply_overrides(cls(), migrate_legacy_fields(data)))
+        return validate(apply_overrides(cls(), data))
 
     @property
     def env_options(self) -> dict[str, Any]:
@@ -140,29 +136,6 @@ class TrainConfig:
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(TrainConfig))
-# fields that older versions had, and where their values live now: (env, env_kwargs name, default)
-_LEGACY_ENV_FIELDS = {
-    "cartpole_reference_observation": ("cartpole-sensor", "reference_observation", False),
-    "sim_backend": ("halfcheetah-motor", "sim_backend", "auto"),
-    "sim_threads": ("halfcheetah-motor", "sim_threads", 0),
-}
-
-
-def migrate_legacy_fields(data: dict[str, Any]) -> dict[str, Any]:
-    """`data` with the old env-option fields moved into env_kwargs (dropped where at their default)."""
-    if not any(name in data for name in _LEGACY_ENV_FIELDS):
-        return data
-    data = dict(data)
-    kwargs = dict(_coerce_env_kwargs(data.get("env_kwargs", {})))
-    for name, (env, option, default) in _LEGACY_ENV_FIELDS.items():
-        if name in data:
-            value = data.pop(name)
-            if value != default and data.get("env", TrainConfig.env) == env:
-                kwargs.setdefault(option, value)
-    data["env_kwargs"] = kwargs
-    return data
-
-
 _HINTS = typing.get_type_hints(TrainConfig)
 
 

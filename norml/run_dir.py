@@ -117,7 +117,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
 
 
 def read_config(path: str | Path) -> TrainConfig:
-    """The run's config (older fields migrated by `TrainConfig.from_dict`); RunDirError if unusable."""
+    """The run's config (`TrainConfig.from_dict` of its "config"); RunDirError if unusable."""
     try:
         return TrainConfig.from_dict(read_metadata(path)["config"])
     except RunDirError:

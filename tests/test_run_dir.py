@@ -41,15 +41,6 @@ def test_config_round_trip_with_versions(tmp_path):
     assert run_dir.read_metadata(tmp_path) == meta
 
 
-def test_legacy_config_field_is_migrated(tmp_path):
-    legacy = TrainConfig(env="cartpole-sensor", algo="norml").to_dict()
-    legacy.pop("env_kwargs")
-    legacy["cartpole_reference_observation"] = True
-    (tmp_path / "config.json").write_text(json.dumps({"config": legacy}))
-    config = run_dir.read_config(tmp_path)
-    assert config.env == "cartpole-sensor" and config.env_options == {"reference_observation": True}
-
-
 @pytest.mark.parametrize(
     "text, words",
     [

@@ -195,10 +195,10 @@ def test_registry_and_hashing():
     assert envs.make("cartpole-sensor", reference_observation=False) == default
     assert hash(cartpole_sensor_env()) == hash(default) and ref != default
     assert "cartpole-sensor" in envs.names()
-    # a run's config carries the option in env_kwargs; old runs' field still loads as it
-    old = TrainConfig.from_dict({"env": "cartpole-sensor", "cartpole_reference_observation": True})
-    assert old.env_options == {"reference_observation": True}
-    assert envs.make(old.env, **old.env_options) == ref
+    # a run's config carries the option in env_kwargs
+    stored = TrainConfig.from_dict({"env": "cartpole-sensor", "env_kwargs": {"reference_observation": True}})
+    assert stored.env_options == {"reference_observation": True}
+    assert envs.make(stored.env, **stored.env_options) == ref
 
 
 def test_rollout_records_true_state():

@@ -109,10 +109,9 @@ def test_env_kwargs_parse_and_round_trip():
     for bad in ("novalue", "1x=2"):
         with pytest.raises(ConfigError, match="env_kwargs"):
             coerce("env_kwargs", bad)
-    legacy = TrainConfig.from_dict({"env": "halfcheetah-motor", "sim_backend": "mujoco-batch", "sim_threads": 0})
-    assert legacy.env_options == {"sim_backend": "mujoco-batch"}
-    # an old option of another env was ignored then and is dropped now
-    assert TrainConfig.from_dict({"env": "point-shaped", "cartpole_reference_observation": True}).env_options == {}
+    # an env option is an env_kwargs entry, never a config field of its own
+    with pytest.raises(ConfigError, match="unknown config field 'sim_backend'"):
+        TrainConfig.from_dict({"env": "halfcheetah-motor", "sim_backend": "mujoco-batch"})
 
 
 def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkeypatch):
