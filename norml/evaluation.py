@@ -10,38 +10,90 @@ task-specific its adaptation is.
   share of the DR-to-oracle gap that adaptation closes.
 * `adaptation_summary`: those numbers over seeds, with IQMs and 95 % stratified-bootstrap CIs.
 
-Random numbers: the adaptation data and the scoring episodes of `evaluate_run` come from
-`fold_in(key(seed), K)`. `cross_task_run` draws its adaptation data from `fold_in(key(seed), K)`
-and scores every policy on task j from `fold_in(key(seed), SCORE_STREAM)`, as `heldout_returns`
-scores a DR or oracle run: all the policies compared on one task meet the same episodes' noise
-(common random numbers), so their differences are the policies' own.
+Every held-out evaluation (training's too) runs `MetaLearner.evaluate` (or `cross_task`) on the
+env's first N held-out tasks, `heldout_tasks(N)`; `heldout_program` is that evaluation, jitted.
+
+Random numbers: one rule, `heldout_key(seed, stream)` = `fold_in(key(seed), stream)`.
+* Training's evaluation after `iteration` iterations: `heldout_key(EVAL_SEED, iteration)`, the same
+  for every seed, and apart from training's own key.
+* `evaluate_run` (`norml eval`) and the rollout-count figure, adapting from K rollouts:
+  `heldout_key(seed, K)` (seed: their `--seed`, 0 by default).
+* `cross_task_run` draws its adaptation data from `heldout_key(seed, K)` and scores every policy
+  on task j from `heldout_key(seed, SCORE_STREAM)`, as `heldout_returns` scores a DR or oracle
+  run: all the policies compared on one task meet the same episodes' noise (common random
+  numbers), so their differences are the policies' own.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from norml.errors import NormlError
 from norml.statistics import interquartile_mean_ci, per_task_mean_and_ci
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    import jax
+
+    from norml.learner import MetaLearner
+
 __all__ = [
+    "EVAL_SEED",
+    "SCORE_STREAM",
     "AdaptationError",
     "adaptation_bounds",
     "adaptation_summary",
     "cross_task_run",
     "evaluate_run",
+    "heldout_key",
+    "heldout_program",
     "needs_adaptation",
 ]
 
+EVAL_SEED = 1_000_003  # training's evaluations draw their own randomness: they never shift training's RNG
 SCORE_STREAM = 2**31 - 1  # fold_in data of the scoring key: apart from every K
 NEEDS_ADAPTATION_SHARE = 0.6  # DR below 60 % of the oracle's return above standing: one policy does not suffice
 
 
 class AdaptationError(NormlError, ValueError):
     """Bounds that do not fit the run: another env, no DR or oracle run, oracles of other tasks."""
+
+
+def heldout_key(seed: int, stream) -> jax.Array:
+    """The key of a held-out evaluation: `fold_in(key(seed), stream)` (the rule above).
+
+    `stream` may be traced (training folds in the iteration inside its compiled program)."""
+    import jax
+
+    return jax.random.fold_in(jax.random.key(seed), stream)
+
+
+def heldout_program(
+    learner: MetaLearner,
+    num_tasks: int | None = None,
+    adapt_rollouts: int | None = None,
+    score_episodes: int | None = None,
+    adapt_steps: int = 1,
+    deterministic: bool = False,
+    offset_only: bool = False,
+) -> Callable[[dict, jax.Array], dict]:
+    """The jitted held-out evaluation (params, key) -> `learner.evaluate`'s episode returns
+    [tasks, E] on the env's first `num_tasks` held-out tasks (default: the config's eval_tasks);
+    K, E, adapt_steps, deterministic and offset_only as `MetaLearner.evaluate` takes them."""
+    import jax
+
+    tasks = learner.env.heldout_tasks(num_tasks or learner.config.eval_tasks)
+
+    def evaluate(params, key):
+        return learner.evaluate(
+            params, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
+        )
+
+    return jax.jit(evaluate)
 
 
 def evaluate_run(
@@ -71,17 +123,12 @@ def evaluate_run(
 
     learner = MetaLearner.from_config(config)
     n = num_tasks or config.eval_tasks
-    tasks = learner.env.heldout_tasks(n)
     e = score_episodes or config.rollouts_per_task
-
-    def evaluator(k: int):
-        return jax.jit(
-            lambda p, key: learner.evaluate(p, tasks, key, k, e, adapt_steps, deterministic, offset_only=True)
-        )
 
     rows = []
     for k in adapt_rollouts:
-        out = jax.device_get(evaluator(k)(state.params, jax.random.fold_in(jax.random.key(seed), k)))
+        program = heldout_program(learner, n, k, e, adapt_steps, deterministic, offset_only=True)
+        out = jax.device_get(program(state.params, heldout_key(seed, k)))
         pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
         post, post_hw = per_task_mean_and_ci(out["post_returns"])
         rows.append(
@@ -113,10 +160,10 @@ def evaluate_run(
 def _load(run_dir, checkpoint_step: int | None):
     """(state, config, checkpoint path) of a run's checkpoint (the latest for None)."""
     from norml.run_dir import checkpoint_dir
-    from norml.training import checkpoint
+    from norml.training.checkpoint import load as load_checkpoint
 
     path = checkpoint_dir(run_dir, checkpoint_step)
-    state, config = checkpoint.load(path)
+    state, config = load_checkpoint(path)
     return state, config, path
 
 
@@ -124,13 +171,6 @@ def _load(run_dir, checkpoint_step: int | None):
 def _means(returns) -> list:
     """Per-task means of episode returns [..., E] -> (nested) lists of floats."""
     return np.asarray(returns, np.float64).mean(axis=-1).tolist()
-
-
-def _keys(seed: int, adapt_rollouts: int):
-    import jax
-
-    root = jax.random.key(seed)
-    return jax.random.fold_in(root, adapt_rollouts), jax.random.fold_in(root, SCORE_STREAM)
 
 
 def specificity(matrix) -> float:
@@ -175,7 +215,7 @@ def cross_task_run(
     k = adapt_rollouts or config.rollouts_per_task
     e = score_episodes or config.rollouts_per_task
     tasks = learner.env.heldout_tasks(n)
-    data_key, score_key = _keys(seed, k)
+    data_key, score_key = heldout_key(seed, k), heldout_key(seed, SCORE_STREAM)
     program = jax.jit(lambda p, dk, sk: learner.cross_task(p, tasks, dk, sk, k, e, deterministic))
     out = jax.device_get(program(state.params, data_key, score_key))
     matrix = _means(out["cross"])
@@ -226,7 +266,7 @@ def heldout_returns(
     state, config, _ = _load(run_dir, checkpoint_step)
     learner = MetaLearner.from_config(config)
     tasks = learner.env.heldout_tasks(num_tasks)
-    _, score_key = _keys(seed, 1)
+    score_key = heldout_key(seed, SCORE_STREAM)
 
     def score(params, key):
         theta = params["policy"]

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from norml import run_dir
+from norml.evaluation import heldout_program
 from norml.learner import MetaLearner
 from norml.training import checkpoint
 
@@ -32,8 +33,11 @@ def main(argv=None) -> int:
         state, config = checkpoint.load(run_dir.checkpoint_dir(run))
         learner = MetaLearner.from_config(config)
         tasks = learner.env.heldout_tasks(config.eval_tasks)
-        evaluate = jax.jit(lambda params, key, learner=learner, tasks=tasks: learner.evaluate(params, tasks, key))
-        post = np.asarray(jax.device_get(evaluate(state.params, jax.random.key(args.key)))["post_returns"])
+        # a raw key, outside norml.evaluation's heldout_key rule: a draw that no evaluation of
+        # norml's makes (results/diagnostics/point-sparse-norml-heldout-redraw.txt used key 0)
+        post = np.asarray(
+            jax.device_get(heldout_program(learner)(state.params, jax.random.key(args.key)))["post_returns"]
+        )
         per_task = post.mean(axis=1)
         angles = np.degrees(np.asarray(getattr(tasks, "rotation", np.zeros(len(per_task)))))
         worst = [(round(float(angles[i])), round(float(per_task[i]), 1)) for i in np.argsort(per_task)[:3]]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from norml.config import TrainConfig
+from norml.evaluation import heldout_key, heldout_program
 from norml.figures.runs import FiguresError, Run, available_checkpoints, load_checkpoint, paper_name
 from norml.statistics import bootstrap_band
 
@@ -87,13 +88,6 @@ class Learners:
 
     def learner(self, config: TrainConfig):
         return self.get(config, None, None)
-
-
-def _jit_evaluate(learner, rollouts: int, tasks):
-    """The learner's held-out evaluation adapting from `rollouts` rollouts, jitted."""
-    import jax
-
-    return jax.jit(lambda p, key: learner.evaluate(p, tasks, key, rollouts, learner.config.rollouts_per_task))
 
 
 def _band(per_seed: list[list[float]]) -> tuple[list[float], list | None, list | None]:
@@ -339,11 +333,13 @@ def rollout_count_data(
         for run in runs:
             state, iteration = load_checkpoint(run)
             c = run.config
-            tasks = learners.learner(c).env.heldout_tasks(c.eval_tasks)
             post_row, pre_row = [], []
             for k in counts:
-                fn = learners.get(c, ("evaluate", k), functools.partial(_jit_evaluate, rollouts=k, tasks=tasks))
-                out = jax.device_get(fn(state.params, jax.random.fold_in(jax.random.key(seed), k)))
+                build = functools.partial(
+                    heldout_program, num_tasks=c.eval_tasks, adapt_rollouts=k, score_episodes=c.rollouts_per_task
+                )
+                fn = learners.get(c, ("evaluate", k), build)
+                out = jax.device_get(fn(state.params, heldout_key(seed, k)))
                 post_row.append(float(np.mean(out["post_returns"])))
                 pre_row.append(float(np.mean(out["pre_returns"])))
             per_seed_post.append(post_row)

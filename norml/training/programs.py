@@ -19,14 +19,13 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from norml import parallel
+from norml.evaluation import EVAL_SEED, heldout_key
 from norml.learner import MetaLearner, TrainState
 from norml.parallel import SEEDS, TASKS
 from norml.statistics import per_task_mean_and_ci
 
 # On CPU, LLVM's -O1 compiles this program ~25 % faster than the default -O2 and runs it as fast.
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
-
-EVAL_SEED = 1_000_003  # evaluation draws its own randomness: it never shifts training's RNG
 
 tree_map = jax.tree_util.tree_map
 
@@ -132,8 +131,9 @@ def make_evaluation_program(
     """A jitted (params[seeds], hyperparams[seeds], iteration) -> {"pre_returns", "post_returns"}:
     [seeds, tasks, episodes]. `hyperparams` are a TrainState's (the fixed alpha adapts).
 
-    Held-out tasks (`eval_tasks` of them) with the randomness of EVAL_SEED folded with the
-    iteration, so every seed and every evaluation of the same iteration sees the same episodes.
+    Held-out tasks (`eval_tasks` of them) with the key `heldout_key(EVAL_SEED, iteration)`
+    (norml.evaluation's rule), so every seed and every evaluation of the same iteration sees the
+    same episodes.
     Kept per `learner.structure()`: configs that differ only in hyperparameters share it.
     """
     return _evaluation_program(learner.structure(), num_seeds, mesh)
@@ -145,7 +145,7 @@ def _evaluation_program(learner: MetaLearner, num_seeds: int, mesh: Mesh | None)
 
     def program(evaluator: MetaLearner, seeds: int) -> Callable:
         def run(params, hyperparams, iteration):
-            key = jax.random.fold_in(jax.random.key(EVAL_SEED), iteration)
+            key = heldout_key(EVAL_SEED, iteration)
 
             def evaluate(p, h, k):
                 return evaluator.bind(h).evaluate(p, tasks, k)

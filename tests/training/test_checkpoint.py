@@ -77,16 +77,16 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
     """Episodes of one task are correlated: the CI runs over the task means of [tasks, episodes]."""
     from scipy import stats
 
+    from norml.evaluation import EVAL_SEED, heldout_key, heldout_program
     from norml.learner import MetaLearner
-    from norml.training.programs import EVAL_SEED, make_evaluator
+    from norml.training.programs import make_evaluator
 
     _, result = uninterrupted
     learner = MetaLearner.from_config(small_config(SMALL))
     row = make_evaluator(learner)(jax.tree_util.tree_map(lambda x: x[None], result.state))[0]
-    key = jax.random.fold_in(jax.random.key(EVAL_SEED), int(result.state.iteration))
-    out = jax.device_get(
-        jax.jit(lambda p, k: learner.evaluate(p, learner.env.heldout_tasks(3), k))(result.state.params, key)
-    )
+    # training's evaluation is the held-out evaluation under the one key rule
+    key = heldout_key(EVAL_SEED, int(result.state.iteration))
+    out = jax.device_get(heldout_program(learner, 3)(result.state.params, key))
     for name, returns in (("eval_pre_return", out["pre_returns"]), ("eval_post_return", out["post_returns"])):
         assert returns.shape == (3, 5)  # [eval_tasks, rollouts_per_task]
         task_means = np.asarray(returns, np.float64).mean(axis=1)
