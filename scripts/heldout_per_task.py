@@ -18,6 +18,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from norml import run_dir
+from norml.evaluation import heldout_program
 from norml.learner import MetaLearner
 from norml.training import checkpoint
 
@@ -28,11 +30,14 @@ def main(argv=None) -> int:
     parser.add_argument("--key", type=int, default=0, help="evaluation key (training's evaluations use their own)")
     args = parser.parse_args(argv)
     for run in args.runs:
-        state, config = checkpoint.load(checkpoint.latest_dir(run))
+        state, config = checkpoint.load(run_dir.checkpoint_dir(run))
         learner = MetaLearner.from_config(config)
         tasks = learner.env.heldout_tasks(config.eval_tasks)
-        evaluate = jax.jit(lambda params, key, learner=learner, tasks=tasks: learner.evaluate(params, tasks, key))
-        post = np.asarray(jax.device_get(evaluate(state.params, jax.random.key(args.key)))["post_returns"])
+        # a raw key, outside norml.evaluation's heldout_key rule: a draw that no evaluation of
+        # norml's makes (results/diagnostics/point-sparse-norml-heldout-redraw.txt used key 0)
+        post = np.asarray(
+            jax.device_get(heldout_program(learner)(state.params, jax.random.key(args.key)))["post_returns"]
+        )
         per_task = post.mean(axis=1)
         angles = np.degrees(np.asarray(getattr(tasks, "rotation", np.zeros(len(per_task)))))
         worst = [(round(float(angles[i])), round(float(per_task[i]), 1)) for i in np.argsort(per_task)[:3]]

@@ -213,7 +213,7 @@ def _policy_and_env(args, render: bool):
 def run_rollout(args) -> int:
     import numpy as np
 
-    from norml.evaluation import mean_and_half_width
+    from norml.statistics import mean_and_half_width
 
     require_positive("--episodes", args.episodes)
     if args.video is not None:  # a bad path or a missing extra fails before anything runs

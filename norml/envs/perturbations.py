@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from norml.envs.base import DelegatingEnv, Env, StepResult, clip_action
+from norml.envs.base import DelegatingEnv, Env, clip_action
 
 Array = jax.Array
 _TOLERANCE = 1e-6  # a task given in float32 at a range's edge counts as inside
@@ -399,6 +399,5 @@ __all__ = [
     "ObservationBias",
     "PerturbedEnv",
     "Perturbation",
-    "StepResult",
     "perturb",
 ]

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from norml import envs
-from norml.config import ConfigError, TrainConfig, coerce, validate
+from norml.config import TrainConfig, coerce, validate
 from norml.envs import registry
 from norml.envs.perturbations import ActuatorGain, GainParams, perturb
 from norml.envs.point import PointMassEnv
+from norml.errors import ConfigError
 from norml.presets import resolve_config
 
 TOY_MODULE = """
@@ -108,10 +109,9 @@ def test_env_kwargs_parse_and_round_trip():
     for bad in ("novalue", "1x=2"):
         with pytest.raises(ConfigError, match="env_kwargs"):
             coerce("env_kwargs", bad)
-    legacy = TrainConfig.from_dict({"env": "halfcheetah-motor", "sim_backend": "mujoco-batch", "sim_threads": 0})
-    assert legacy.env_options == {"sim_backend": "mujoco-batch"}
-    # an old option of another env was ignored then and is dropped now
-    assert TrainConfig.from_dict({"env": "point-shaped", "cartpole_reference_observation": True}).env_options == {}
+    # an env option is an env_kwargs entry, never a config field of its own
+    with pytest.raises(ConfigError, match="unknown config field 'sim_backend'"):
+        TrainConfig.from_dict({"env": "halfcheetah-motor", "sim_backend": "mujoco-batch"})
 
 
 def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkeypatch):
@@ -137,18 +137,23 @@ def test_the_generic_gymnasium_adapter_steps_the_functional_env(tmp_path, monkey
         gymnasium.make("toytest/ToyGym-v0", task=[1.0])
 
 
-def test_the_light_gymnasium_table_agrees_with_the_registrations():
-    """`import norml` registers the built-in Gymnasium ids from a table without importing JAX."""
-    from norml.envs.registry import gymnasium_entry
-    from norml.gymnasium_registry import GYMNASIUM_ENVS
+def test_the_built_in_gymnasium_ids_come_from_the_one_table():
+    """`import norml` registers the built-in Gymnasium ids from a table without importing JAX;
+    the env registrations take theirs from the same table, and no built-in names another."""
+    import gymnasium
 
-    built_in = {}
-    for name in envs.names():
-        spec = envs.spec(name)
-        if spec.gymnasium is not None and spec.gymnasium.id.startswith("norml/"):
-            built_in[spec.gymnasium.id] = gymnasium_entry(spec)
-    # every built-in id, the locomotion families' generic adapters among them, exists after `import norml`
-    assert built_in == GYMNASIUM_ENVS
+    from norml.gymnasium_registry import GYMNASIUM, gymnasium_entry
+
+    built_in = {
+        name: envs.spec(name).gymnasium
+        for name in envs.names()
+        if envs.spec(name).gymnasium is not None and envs.spec(name).gymnasium.id.startswith("norml/")
+    }
+    assert built_in == GYMNASIUM
+    for name, gym in GYMNASIUM.items():
+        assert envs.spec(name).gymnasium is gym
+        registered = gymnasium.registry[gym.id]
+        assert (registered.entry_point, registered.kwargs) == gymnasium_entry(name, gym)
 
 
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
