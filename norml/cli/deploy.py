@@ -47,18 +47,7 @@ def add_parsers(sub) -> None:
             "in one of the Gymnasium envs under one task and print each episode's return."
         ),
     )
-    rollout.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
-    rollout.add_argument(
-        "--env",
-        help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
-    )
-    rollout.add_argument(
-        "--task",
-        required=True,
-        metavar="VALUE",
-        help="the task in the env's units: V, or V1,V2,... for several (one outside the env's training "
-        "tasks runs, with a warning naming their range)",
-    )
+    _add_policy_env_task(rollout)
     rollout.add_argument("--episodes", type=int, default=5, metavar="N", help="episodes (default 5)")
     rollout.add_argument("--seed", type=int, default=0, metavar="S", help="seed of resets and action noise")
     rollout.add_argument(
@@ -93,18 +82,7 @@ def add_parsers(sub) -> None:
             "are sampled (--deterministic: the mean action), as training explores before adapting."
         ),
     )
-    rec.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
-    rec.add_argument(
-        "--env",
-        help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
-    )
-    rec.add_argument(
-        "--task",
-        required=True,
-        metavar="VALUE",
-        help="the task in the env's units: V, or V1,V2,... for several (one outside the env's training "
-        "tasks runs, with a warning naming their range)",
-    )
+    _add_policy_env_task(rec)
     rec.add_argument(
         "--episodes",
         type=int,
@@ -125,6 +103,22 @@ def add_parsers(sub) -> None:
         help="keep the rewards in the file (default: where the policy's algorithm adapts from them)",
     )
     rec.set_defaults(func=run_record)
+
+
+def _add_policy_env_task(parser) -> None:
+    """The arguments `rollout` and `record` share: the policy, its env and the task."""
+    parser.add_argument("policy", metavar="DIR_OR_ADAPTED", help="run directory or adapted-policy directory")
+    parser.add_argument(
+        "--env",
+        help="a registered env with a Gymnasium id, or MODULE:NAME (default: the policy's): " + _gymnasium_envs(),
+    )
+    parser.add_argument(
+        "--task",
+        required=True,
+        metavar="VALUE",
+        help="the task in the env's units: V, or V1,V2,... for several (one outside the env's training "
+        "tasks runs, with a warning naming their range)",
+    )
 
 
 def run_adapt(args) -> int:
