@@ -43,10 +43,6 @@ def test_the_quick_start_is_the_one_getting_started_explains():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not hasattr(norml, "record"),
-    reason="norml.record (the transitions recorder the quick start calls) is not in this checkout yet",
-)
 def test_the_readme_quick_start_runs_as_pasted(tmp_path):
     script = tmp_path / "quickstart.py"
     script.write_text(quick_start().replace(*BUDGET))
