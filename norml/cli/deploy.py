@@ -248,7 +248,7 @@ def run_record(args) -> int:
     out = Path(args.out)
     if out.is_file() and not args.force:  # before anything runs
         raise CliError(f"--out {str(out)!r} already exists; choose another file or pass --force")
-    problem = transitions_path_problem(out, args.force)
+    problem = transitions_path_problem(out, force=True)  # its name and kind; existence is checked above
     if problem is not None:
         raise CliError(f"--out {problem}")
     policy, env, gym_id, task_kwarg, task = _policy_and_env(args, render=False)
