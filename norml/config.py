@@ -76,6 +76,9 @@ class TrainConfig:
     # learned advantage
     advantage_hidden: tuple[int, ...] = _doc("hidden sizes of A_psi", default=(50, 50))
     advantage_activation: Literal["tanh", "relu", "identity"] = _doc("A_psi hidden activation", default="relu")
+    advantage_inputs: Literal["transition", "delta", "delta_products"] = _doc(
+        "A_psi's features: [s', s, a]; [s' - s, s, a]; or those and the products a_i (s' - s)_j", default="transition"
+    )
     # inner step
     inner_lr_init: float = _doc("alpha: the inner learning rate (its initial value when learned)", default=0.1)
     inner_lr_type: Literal["fixed", "scalar", "per_parameter"] = _doc(

@@ -27,6 +27,8 @@ def _preprocessed(preprocess: Preprocess | None, observation: jax.Array) -> jax.
     return observation if preprocess is None else preprocess(observation)
 
 
+ADVANTAGE_INPUTS = ("transition", "delta", "delta_products")  # AdvantageNetwork.inputs
+
 ACTIVATIONS = {
     "tanh": jnp.tanh,
     "relu": jax.nn.relu,
@@ -125,20 +127,48 @@ class GaussianPolicy:
 
 @dataclass(frozen=True)
 class AdvantageNetwork:
-    """The learned advantage A_psi(s, a, s'), fed the concatenation [s', s, a] of the
-    preprocessed observations and the raw action."""
+    """The learned advantage A_psi(s, a, s') as an MLP of features of one transition.
+
+    `inputs` picks the features, with x = preprocess(s) and x' = preprocess(s'):
+      "transition"      [x', x, a] (the paper's and the reference's);
+      "delta"           [x' - x, x, a]: the change that the action caused, given directly;
+      "delta_products"  [x' - x, x, a, a (x) (x' - x)]: also every product of an action
+                        component with a component of the change, so that a first layer can
+                        read how the dynamics answer each actuator (a sign flip of a motor
+                        flips the sign of those products) without having to learn the products.
+    """
 
     observation_size: int
     action_size: int
     hidden: tuple[int, ...] = (50, 50)
     activation: str = "relu"
     init_std: float = 0.1
+    inputs: str = "transition"
     # applied to s and s' before the network (e.g. env.normalize_observation)
     preprocess: Preprocess | None = None
 
+    def __post_init__(self):
+        if self.inputs not in ADVANTAGE_INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(ADVANTAGE_INPUTS)}, got {self.inputs!r}")
+
     @property
     def input_size(self) -> int:
-        return 2 * self.observation_size + self.action_size
+        products = self.observation_size * self.action_size if self.inputs == "delta_products" else 0
+        return 2 * self.observation_size + self.action_size + products
+
+    def features(self, observation: jax.Array, action: jax.Array, next_observation: jax.Array) -> jax.Array:
+        """The network's input `[..., input_size]` for `observation`, `next_observation`
+        `[..., obs]` (physical units) and `action` `[..., act]`."""
+        x = _preprocessed(self.preprocess, observation)
+        x_next = _preprocessed(self.preprocess, next_observation)
+        if self.inputs == "transition":
+            return jnp.concatenate([x_next, x, action], axis=-1)
+        delta = x_next - x
+        parts = [delta, x, action]
+        if self.inputs == "delta_products":
+            products = action[..., :, None] * delta[..., None, :]  # [..., act, obs]
+            parts.append(products.reshape(*products.shape[:-2], -1))
+        return jnp.concatenate(parts, axis=-1)
 
     def init(self, key: jax.Array) -> Params:
         """psi: the MLP `input_size -> hidden -> 1` (`init_mlp`'s list of layers)."""
@@ -149,7 +179,4 @@ class AdvantageNetwork:
     ) -> jax.Array:
         """A_psi(s, a, s'): `observation` and `next_observation` `[..., obs]` (physical units),
         `action` `[..., act]` -> the advantages `[...]`."""
-        x = _preprocessed(self.preprocess, observation)
-        x_next = _preprocessed(self.preprocess, next_observation)
-        inputs = jnp.concatenate([x_next, x, action], axis=-1)
-        return apply_mlp(params, inputs, self.activation)[..., 0]
+        return apply_mlp(params, self.features(observation, action, next_observation), self.activation)[..., 0]

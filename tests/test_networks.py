@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from norml.envs.point import GOAL, PointMassEnv
 from norml.networks import AdvantageNetwork, GaussianPolicy, apply_mlp
@@ -59,6 +60,30 @@ def test_advantage_network_reads_next_state_state_action():
     np.testing.assert_allclose(
         net(params, x, a, xn), (jnp.array([[5.0, 6.0, 1.0, 2.0, 3.0, 4.0]]) @ w)[:, 0], rtol=1e-5
     )
+
+
+def test_advantage_network_delta_features_are_the_change_and_its_products_with_the_action():
+    x, a, xn = jnp.array([[1.0, 2.0, 3.0]]), jnp.array([[-1.0, 4.0]]), jnp.array([[5.0, 3.0, 0.0]])
+    delta = AdvantageNetwork(3, 2, hidden=(4,), inputs="delta")
+    assert delta.input_size == 8
+    np.testing.assert_array_equal(delta.features(x, a, xn), [[4.0, 1.0, -3.0, 1.0, 2.0, 3.0, -1.0, 4.0]])
+    products = AdvantageNetwork(3, 2, hidden=(4,), inputs="delta_products", preprocess=_scale)
+    assert products.input_size == 3 + 3 + 2 + 6
+    features = np.asarray(products.features(x, a, xn))[0]
+    d = (np.asarray(xn) - np.asarray(x))[0] / 4.0  # the change of the preprocessed observations
+    np.testing.assert_allclose(features[:3], d)
+    np.testing.assert_allclose(features[3:6], np.asarray(_scale(x))[0])
+    np.testing.assert_allclose(features[6:8], [-1.0, 4.0])
+    np.testing.assert_allclose(features[8:], np.outer([-1.0, 4.0], d).ravel())  # a_i * delta_j, row-major
+    # batched leading axes give the same rows; the network reads exactly these features
+    batch = products.features(jnp.tile(x, (2, 3, 1)), jnp.tile(a, (2, 3, 1)), jnp.tile(xn, (2, 3, 1)))
+    assert batch.shape == (2, 3, products.input_size)
+    np.testing.assert_allclose(batch[1, 2], features, rtol=1e-6)
+    psi = products.init(jax.random.key(0))
+    assert psi[0]["w"].shape == (14, 4)
+    np.testing.assert_allclose(products(psi, x, a, xn), apply_mlp(psi, features[None], "relu")[:, 0], rtol=1e-6)
+    with pytest.raises(ValueError, match="inputs must be one of"):
+        AdvantageNetwork(3, 2, inputs="products")
 
 
 def test_tanh_mean_squash_bounds_the_mean_to_the_action_box_and_keeps_the_density():
@@ -153,3 +178,13 @@ def test_the_rollout_acts_only_through_the_given_policy_callable():
     noisy = rollout_task(env, act, env.sample_tasks(None, 1)[0], jax.random.key(0), 3, env.horizon)
     noise = np.asarray(noisy.transitions.actions) - np.asarray(step)
     assert noise.shape == (3, env.horizon, 2) and 0.5 < noise.std() < 1.5
+
+
+def test_the_learner_builds_a_psi_on_the_configured_features(small_config):
+    from norml.learner import MetaLearner
+
+    config = small_config(algo="norml", env="point-shaped", advantage_inputs="delta_products")
+    learner = MetaLearner.from_config(config)
+    assert learner.advantage_net.inputs == "delta_products"
+    assert learner.advantage_net.input_size == 2 + 2 + 2 + 2 * 2
+    assert learner.advantage_net != MetaLearner.from_config(small_config(algo="norml")).advantage_net

@@ -104,6 +104,7 @@ class MetaLearner:
                 env.action_size,
                 hidden=config.advantage_hidden,
                 activation=config.advantage_activation,
+                inputs=config.advantage_inputs,
                 init_std=config.init_std,
                 preprocess=preprocess,
             )
