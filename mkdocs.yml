@@ -44,7 +44,7 @@ plugins:
   - mkdocstrings:
       handlers:
         python:
-          paths: [.]
+          paths: [., paper]  # norml, and the reproduction's norml_paper
           options:
             docstring_style: google
             filters: public
@@ -78,7 +78,7 @@ nav:
       - Deployment: api/deploy.md
       - Figures: api/figures.md
       - Sweeps: api/sweep.md
-      - The reproduction: api/reproduction.md
+      - The reproduction (norml_paper): api/reproduction.md
   - The paper's reproduction:
       - reproduction/index.md
       - The claims table: reproduction/claims.md

@@ -9,8 +9,8 @@ nor is `ProcessLost` (exit code 4), a multi-process training that lost a process
 
 The other subclasses live beside the code that raises them, each also a `ValueError`:
 `CheckpointError` and `RunDirError` (norml.run_dir), `DeployError` (norml.deploy),
-`FiguresError` (norml.figures), `ExperimentError` (norml.experiments), `SweepError`
-(norml.sweep) and `CliError` (norml.cli.common).
+`FiguresError` (norml.figures), `SweepError` (norml.sweep) and `CliError` (norml.cli.common).
+Packages built on norml subclass it too, so that `norml` reports their errors the same way.
 """
 
 from __future__ import annotations

@@ -1,8 +1,10 @@
 """The `norml` command line.
 
 Each command lives in its own module (train, presets, eval, deploy for adapt, rollout and record,
-experiment, figures, claims, sweep), whose `add_parsers(sub)` adds its subparser(s) with
-`set_defaults(func=...)`; `main` parses, then calls `args.func(args)`. Errors are handled once,
+figures, sweep), whose `add_parsers(sub)` adds its subparser(s) with `set_defaults(func=...)`;
+installed packages add theirs through the entry points of `norml.commands` (norml.cli.extensions;
+the reproduction's `experiment`, `claims` and `paper-figures`, for one). `main` parses, then
+calls `args.func(args)`. Errors are handled once,
 here: any `NormlError` (bad input: a config value, a run directory, a checkpoint, a CLI flag)
 prints `norml: error: MESSAGE` and exits 2, a diverged training (`NonFiniteError`) exits 3, a
 multi-process training that lost a process (`ProcessLost`) exits 4, and Ctrl-C exits 130. A
@@ -17,14 +19,15 @@ import argparse
 import os
 import sys
 
-from norml.cli import claims, deploy, experiment, figures, presets, sweep, train
+from norml.cli import deploy, figures, presets, sweep, train
 from norml.cli import eval as evaluate
 from norml.cli.common import EXIT_INTERRUPTED, EXIT_NONFINITE, EXIT_PROCESS_LOST, EXIT_USAGE, Parser, overview
+from norml.cli.extensions import add_extension_parsers
 from norml.errors import NonFiniteError, NormlError, Preempted, ProcessLost
 
 __all__ = ["build_parser", "main"]
 
-COMMANDS = (train, presets, evaluate, deploy, experiment, figures, claims, sweep)  # in the order --help lists them
+COMMANDS = (train, presets, evaluate, deploy, figures, sweep)  # in the order --help lists them, extensions after
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for command in COMMANDS:
         command.add_parsers(sub)
+    add_extension_parsers(sub)
     return parser
 
 

@@ -1,4 +1,4 @@
-"""`norml figures`: the paper's figures (sections 6-7) drawn from run directories.
+"""`norml figures`: learning curves, the paper's kinds of figure and final-return summaries, from run directories.
 
 Every figure is computed first as plain data (a dict, written as FIGDIR/NAME.json; the pitch's
 per-step data as NAME.json.gz, which `read_figure_data` reads like the rest), then drawn
@@ -19,7 +19,8 @@ numbers behind each figure as tables, and a line for each figure the run set can
   rollout_counts_ENV      post-update return against the number of adaptation rollouts, norml
                           against maml, from the latest checkpoints on held-out tasks (Fig. 7)
   summary.json            final eval_post_return per seed of every (env, algo) group, with IQM,
-                          bootstrap CIs, solve fractions and P(NoRML > X) (norml/seed_summary.py)
+                          bootstrap CIs, P(NoRML > X) and, given solve thresholds, solve
+                          fractions (norml/figures/summary.py)
 
 Which figures an env gets comes from its registration (`norml.envs.spec(env).figures`): every
 env, a user env too, gets the learning curves, the rollout counts and the summary.
@@ -28,8 +29,8 @@ Bands over seeds are per-point percentile-bootstrap CIs of the mean (norml/stati
 stay within the seeds' range, so within the attainable returns. One seed: no band.
 
 The package: `runs` (finding and reading run directories), `data` (each figure's data),
-`plots` (drawing), `report` (report.md and summary.json) and `specs` (the table of figures,
-SPECS, that make_figures walks).
+`plots` (drawing), `report` (report.md and summary.json), `summary` (final returns over seeds)
+and `specs` (the table of figures, SPECS, that make_figures walks unless given its own).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from norml.figures.report import (
 )
 from norml.figures.runs import ALGO_ORDER, FiguresError, Run, by_env, find_runs, group_runs, load_run, paper_name
 from norml.figures.specs import SPECS, FigureSpec, Job, applies, figure_kinds
+from norml.figures.summary import SolveThresholds
 from norml.fsutil import write_text_atomic
 
 
@@ -79,10 +81,16 @@ def make_figures(
     rollout_counts: Sequence[int] | None = None,
     seed: int = 0,
     log: Callable[[str], None] | None = None,
+    specs: Sequence[FigureSpec] = SPECS,
+    solve_thresholds: SolveThresholds | None = None,
 ) -> dict:
-    """Draw every figure the runs support into `out`; returns {"figures": {name: files}, "skipped": [...]}.
+    """Draw every figure of `specs` the runs under `paths` support into `out`.
 
     `rollout_counts`: the K of the rollout-count figure (None: DEFAULT_ROLLOUT_COUNTS, the paper's).
+    `specs`: the figures, in report.md's order. `solve_thresholds`: env -> (the final return that
+    solves it, where that comes from); with them summary.json and report.md give each seed's
+    solved flag and each group's solve fraction, without them neither.
+    Returns {"out", "runs" (how many), "figures": {name: files}, "summary", "skipped": [lines]}.
     """
     counts = rollout_counts_or_default(rollout_counts)  # before any run is read
     log = log or (lambda message: None)
@@ -93,8 +101,8 @@ def make_figures(
     learners = Learners()
     figures: dict[str, list[str]] = {}
     skipped: list[str] = []
-    report = opening_lines(runs, seed) + summary_lines(out, groups)
-    for spec in SPECS:
+    report = opening_lines(runs, seed) + summary_lines(out, groups, solve_thresholds)
+    for spec in specs:
         report += [f"## {spec.title}", ""]
         supported = False
         for env, env_groups in groups.items():
@@ -137,6 +145,7 @@ __all__ = [
     "Job",
     "Learners",
     "Run",
+    "SolveThresholds",
     "advantage_data",
     "draw_advantage",
     "draw_learning_curves",

@@ -21,7 +21,7 @@ import numpy as np
 from norml.algorithms import ALGORITHMS
 from norml.evaluation import adaptation_bounds, adaptation_summary, cross_task_run, heldout_returns
 from norml.figures.runs import Run, has_checkpoint, paper_name
-from norml.seed_summary import fmt, markdown_table
+from norml.figures.summary import fmt, markdown_table
 
 MAX_TASKS = 10  # the matrix is n x n scored policies
 BARS = ("dr", "pre", "offset", "post", "oracle")

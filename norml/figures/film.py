@@ -113,7 +113,7 @@ def draw_film_strips(data: dict, out: Path, name: str) -> list[str]:
 
 def film_strip_lines(data: dict, name: str) -> list[str]:
     """The report.md section of the film strips `name`: each run's episode as markdown lines."""
-    from norml.seed_summary import fmt, markdown_table
+    from norml.figures.summary import fmt, markdown_table
 
     about = "one deterministic episode of each adapted policy (dr: its meta-policy) on the swapped task"
     lines = [f"### {data['env']}", "", f"![{name}]({name}.png) (data: `{name}.json`; {about})", ""]

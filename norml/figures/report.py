@@ -24,8 +24,8 @@ from norml.figures.data import (
 )
 from norml.figures.plots import PANEL_TITLES
 from norml.figures.runs import FiguresError, Run, has_checkpoint, paper_name
+from norml.figures.summary import SolveThresholds, final_held_out, fmt, markdown_table, report_lines, summarize
 from norml.fsutil import writable_dir_problem, write_bytes_atomic, write_text_atomic
-from norml.seed_summary import final_held_out, fmt, markdown_table, report_lines, summarize
 
 # ---------------------------------------------------------------------------------- files
 PITCH_COMPRESSED = True  # the pitch figure's data holds every step (about 5 MB for Fig. 6b): gzip it
@@ -101,9 +101,12 @@ def opening_lines(runs: list[Run], seed: int) -> list[str]:
     return [*lines, ""]
 
 
-def summary_lines(out: Path, by_env: dict[str, dict[str, list[Run]]]) -> list[str]:
-    """Write summary.json (the final returns over seeds) and give its report.md section."""
-    summary = summarize(by_env)
+def summary_lines(
+    out: Path, by_env: dict[str, dict[str, list[Run]]], solve_thresholds: SolveThresholds | None = None
+) -> list[str]:
+    """Write summary.json (the final returns over seeds; solve fractions with `solve_thresholds`,
+    env -> (threshold, why)) and give its report.md section."""
+    summary = summarize(by_env, solve_thresholds)
     write_json(out, "summary", summary)
     return report_lines(summary, {algo: paper_name(algo) for algo in ALGORITHMS})
 

@@ -1,6 +1,7 @@
 """The table of figures: what each needs, how its data is computed, drawn and reported.
 
-`make_figures` walks SPECS in order (one report.md section each) and, within a spec, the envs of
+`make_figures` walks its specs (SPECS by default; a caller may pass its own, say with other
+report.md headings through `dataclasses.replace`) in order (one report.md section each) and, within a spec, the envs of
 the runs in name order. A spec with a `kind` is drawn only for envs whose registration lists
 that figure kind (`norml.envs.spec(env).figures`, among `norml.envs.FIGURE_KINDS`); a spec
 without one is drawn for every env, user envs registered from outside norml included.
@@ -143,7 +144,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "learning_curves",
         None,
-        "Learning curves (Figs. 3a, 3c, 5b, 6a)",
+        "Learning curves",
         _select_learning_curves,
         _learning_curves,
         plots.draw_learning_curves,
@@ -152,7 +153,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "advantage",
         "point-advantage",
-        "Learned advantage against the action angle (Figs. 3b, 3d; drawn Cartesian, not polar)",
+        "Learned advantage against the action angle (drawn Cartesian)",
         _select_advantage,
         _advantage,
         plots.draw_advantage,
@@ -162,7 +163,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "trajectories",
         "point-trajectories",
-        "Trajectories with and without the offset (Fig. 4)",
+        "Trajectories with and without the offset",
         _select_lowest_seeds(data.TRAJECTORY_ALGOS),
         _trajectories,
         plots.draw_trajectories,
@@ -172,7 +173,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "pitch",
         "pitch",
-        "Half cheetah body pitch, fine-tuned NoRML vs DR (Fig. 6b)",
+        "Body pitch, fine-tuned NoRML vs DR",
         _select_lowest_seeds(data.PITCH_ALGOS),
         _pitch,
         plots.draw_pitch,
@@ -183,7 +184,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "film_strips",
         "pitch",
-        "Half cheetah gait with swapped hips, film strips of fine-tuned NoRML vs DR (Fig. 6c)",
+        "Gait on the swapped task, film strips of fine-tuned NoRML vs DR",
         _select_lowest_seeds(data.PITCH_ALGOS),
         _film_strips,
         film.draw_film_strips,
@@ -193,7 +194,7 @@ SPECS: tuple[FigureSpec, ...] = (
     FigureSpec(
         "rollout_counts",
         None,
-        "Post-update return against adaptation rollouts, NoRML vs MAML (Fig. 7)",
+        "Post-update return against adaptation rollouts, NoRML vs MAML",
         _select_rollout_counts,
         _rollout_counts,
         plots.draw_rollout_counts,

@@ -290,13 +290,12 @@ def test_user_facing_errors_are_norml_errors_and_value_errors():
     from norml.cli.common import CliError
     from norml.deploy import DeployError
     from norml.errors import ConfigError, NonFiniteError, NormlError, UnknownEnvError
-    from norml.experiments import ExperimentError
     from norml.figures import FiguresError
     from norml.run_dir import CheckpointError, RunDirError
     from norml.sweep import SweepError
 
     user_errors = (ConfigError, UnknownEnvError, CheckpointError, RunDirError, DeployError, FiguresError)
-    for cls in (*user_errors, ExperimentError, SweepError):
+    for cls in (*user_errors, SweepError):
         assert issubclass(cls, NormlError) and issubclass(cls, ValueError), cls
     assert issubclass(CliError, NormlError)
     assert not issubclass(NonFiniteError, NormlError)  # exit code 3, not a usage error

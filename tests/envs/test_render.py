@@ -260,4 +260,4 @@ def test_film_strips_of_adapted_norml_and_dr_on_the_swapped_cheetah(tmp_path, sm
         assert np.asarray(d["qpos"]).shape == (len(d["steps"]), 9)
     frames = render_strip(data["algorithms"]["norml"])
     assert frames[0].shape == (240, 320, 3) and frames[0].std() > 20
-    assert "Fig. 6c" in (tmp_path / "figs" / "report.md").read_text()
+    assert "## Gait on the swapped task, film strips" in (tmp_path / "figs" / "report.md").read_text()

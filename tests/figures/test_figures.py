@@ -181,7 +181,7 @@ def test_rollout_count_curve_has_one_point_per_count(figs):
 def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seeds(runs, figs):
     summary = load(figs, "summary")
     env = summary["envs"]["point-shaped"]
-    assert env["solve_threshold"] == -1.0
+    assert "solve_threshold" not in env  # make_figures solves nothing without solve thresholds
     finals = {
         algo: [eval_rows(runs / algo / f"seed_{s}")[10] for s in seeds]
         for algo, seeds in (("norml", (0, 1)), ("maml-laf", (0,)))
@@ -193,8 +193,7 @@ def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seed
     assert norml["iqm"] == pytest.approx(interquartile_mean(finals["norml"]))
     ci = interquartile_mean_ci(finals["norml"], seed=summary["bootstrap"]["seed"])
     assert norml["iqm_ci95"] == pytest.approx([ci.low, ci.high])
-    assert norml["solved"] == [v >= -1.0 for v in finals["norml"]]
-    assert norml["solve_fraction"] == pytest.approx(np.mean(np.array(finals["norml"]) >= -1.0))
+    assert "solved" not in norml and "solve_fraction" not in norml
     assert laf["iqm_ci95"] is None and laf["final_eval_post_return"] == pytest.approx(
         finals["maml-laf"]
     )  # one seed: no CI
@@ -205,7 +204,8 @@ def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seed
     assert improvement["ci95"] is None and set(env["probability_of_improvement"]) == {"maml-laf"}
     report = (figs / "report.md").read_text()
     assert "## Final held-out return per seed" in report and "| NoRML vs NoRML w/o offset | " in report
-    assert f"| NoRML | 1 | 10 | {finals['norml'][1]:.3f} | " in report  # the per-seed table
+    assert f"| NoRML | 1 | 10 | {finals['norml'][1]:.3f} |\n" in report  # the per-seed table, no "solved" column
+    assert "solve" not in report.lower() and "Fig" not in report  # no paper rule of the reproduction's
 
 
 def _fake_run(path, config):
@@ -246,16 +246,14 @@ def test_cli_errors_are_one_line_with_exit_2(tmp_path, capsys, small_config):
 def test_the_default_rollout_counts_are_the_papers():
     import inspect
 
-    from norml.experiments import run_experiment
     from norml.figures import rollout_counts_or_default
 
     paper = (1, 2, 5, 10, 25, 50)  # Fig. 7's K
     assert rollout_counts_or_default(None) == paper
     assert rollout_counts_or_default([5, 1]) == (5, 1)  # given K are kept, in their order
     assert rollout_counts_or_default(np.array([2, 3])) == (2, 3)  # numpy integers are integers
-    # both library entry points (and so both commands, which pass None without the flag) default to it
+    # the library entry point (and so the command, which passes None without the flag) defaults to it
     assert inspect.signature(make_figures).parameters["rollout_counts"].default is None
-    assert inspect.signature(run_experiment).parameters["rollout_counts"].default is None
 
 
 def test_make_figures_refuses_bad_rollout_counts_before_it_reads_or_writes(tmp_path):

@@ -1,4 +1,4 @@
-"""`norml claims`: the paper's section-6 claims checked on committed results (see norml/claims/)."""
+"""`norml claims`: the paper's section-6 claims checked on committed results (see norml_paper/claims/)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from norml.cli.common import CliError
 
 
 def add_parsers(sub) -> None:
+    """Add the `claims` subparser to `sub` (the `norml` subparsers)."""
     claims = sub.add_parser(
         "claims",
         help="check the paper's section-6 claims on committed experiment results (a markdown table)",
@@ -24,7 +25,8 @@ def add_parsers(sub) -> None:
 
 
 def run(args) -> int:
-    from norml.claims import claims_table, markdown, write_readme_section
+    """Print the claims table of `args.results`, or write it into `args.readme`; exit code 0."""
+    from norml_paper.claims import claims_table, markdown, write_readme_section
 
     if not Path(args.results).is_dir():
         raise CliError(f"results folder {args.results!r} does not exist")

@@ -1,7 +1,8 @@
 """`norml experiment NAME`: everything one paper figure needs, then the figure.
 
 An experiment is a list of (algorithm, seeds) trainings on one env with the presets, run as
-vmapped multi-seed programs into `OUT/ALGO/seed_<s>/`, followed by `norml figures` on OUT.
+vmapped multi-seed programs into `OUT/ALGO/seed_<s>/`, followed by `norml paper-figures` on OUT
+(`norml figures` with the paper's headings and solve thresholds, norml_paper.figures).
 An experiment may also train oracles: `oracle-<i>` is DR with rewards on held-out task i alone
 (config `single_task = i`), the ceiling of adaptation on that task, into `OUT/oracle-<i>/`.
 Re-running the same command resumes: finished trainings are skipped, interrupted ones resume
@@ -115,7 +116,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 oracles=tuple(range(4 if family.endswith("-sensor") else 2)),
             )
             # presets.LOCOMOTION_FAMILIES, spelled out: importing presets here would load JAX for
-            # every `norml` command line (tests/test_experiments.py checks that the two agree)
+            # every `norml` command line (tests/paper/test_experiments.py checks that the two agree)
             for family in ("hopper-swap", "hopper-sensor", "walker-swap", "walker-sensor", "ant-swap")
         ),
         # beyond the paper: families that need adaptation (every actuator reversed in half the
@@ -213,9 +214,10 @@ def run_experiment(
     Returns {"experiment", "out", "figures", "shard", "units" (this pass's), "trained"}.
     """
     from norml import parallel
-    from norml.figures import FiguresError, make_figures, rollout_counts_or_default
+    from norml.figures import FiguresError, rollout_counts_or_default
     from norml.presets import resolve_config
     from norml.training.train import train_seeds
+    from norml_paper.figures import make_paper_figures
 
     writer = parallel.is_writer()
     log = log if writer else _quiet
@@ -277,7 +279,7 @@ def run_experiment(
         )
         return result
     if writer:
-        result["figures"] = make_figures([out], out / "figures", rollout_counts=counts, log=log)
+        result["figures"] = make_paper_figures([out], out / "figures", rollout_counts=counts, log=log)
     return result
 
 

@@ -1,5 +1,5 @@
 """The paper's section-6 claims (`CLAIMS`), each a check on `Results` by the decision rules of
-norml/claims/__init__.py, and the markdown table `norml claims` prints or writes into the docs.
+norml_paper/claims/__init__.py, and the markdown table `norml claims` prints or writes into the docs.
 """
 
 from __future__ import annotations
@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from norml import statistics
-from norml.claims.measure import (
+from norml.figures import Run
+from norml.figures.summary import fmt, markdown_table
+from norml.fsutil import write_text_atomic
+from norml_paper.claims.measure import (
     BEGIN,
     END,
     FAILS,
@@ -25,9 +28,7 @@ from norml.claims.measure import (
     finished,
     first_solved,
 )
-from norml.figures import Run
-from norml.fsutil import write_text_atomic
-from norml.seed_summary import SOLVE_THRESHOLDS, fmt, markdown_table
+from norml_paper.figures import SOLVE_THRESHOLDS
 
 
 def _faster(runs_x, runs_y, threshold) -> tuple[str, str]:

@@ -1,4 +1,4 @@
-"""`norml experiment NAME`: run everything one paper figure needs, then draw it (see norml/experiments.py)."""
+"""`norml experiment NAME`: run everything one paper figure needs, then draw it (see norml_paper/experiments.py)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from norml.cli.common import (
 
 
 def add_parsers(sub) -> None:
-    from norml.experiments import EXPERIMENTS
+    """Add the `experiment` subparser to `sub` (the `norml` subparsers)."""
+    from norml_paper.experiments import EXPERIMENTS
 
     exp = sub.add_parser(
         "experiment",
@@ -53,7 +54,8 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def run(args) -> int:
-    from norml.experiments import run_experiment
+    """Run (or resume) experiment `args.name`, or one shard of it; exit code 0."""
+    from norml_paper.experiments import run_experiment
 
     devices = start_parallel(args)
     if args.iterations is not None:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from norml.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, markdown, write_readme_section
 from norml.cli import main
+from norml_paper.claims import BEGIN, END, FAILS, HOLDS, NOT_RUN, claims_table, markdown, write_readme_section
 
 ROOT = Path(__file__).resolve().parents[2]
 CLAIMS_PAGE = ROOT / "docs" / "reproduction" / "claims.md"  # where `norml claims results/ --readme ...` writes
@@ -151,8 +151,8 @@ def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
 
 
 def test_adaptation_claims_follow_the_decision_rules(tmp_path):
-    from norml.claims.measure import INCONCLUSIVE
     from norml.evaluation import adaptation_bounds, adaptation_summary
+    from norml_paper.claims.measure import INCONCLUSIVE
 
     family = "hopper-reverse"
 

@@ -1,6 +1,7 @@
 """Copy the small artifacts of experiment folders into results/, for committing.
 
-usage: python scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA] [--checkpoints auto|all|latest]
+usage: python paper/scripts/collect_results.py SRC [SRC ...] --into results/ [--commit SHA]
+       [--checkpoints auto|all|latest]
 
 SRC is an experiment folder (`norml experiment NAME --out SRC`); it lands in results/<basename>,
 runs behind symlinked folders as real copies.
@@ -11,7 +12,7 @@ figures/*.json (and *.json.gz), report.md and summary.json, plus
 PROVENANCE.json (the experiment folder's name, the code commit that trained it, the copy time,
 the runs relative to the folder, the sizes; no absolute path of the machine that trained them,
 as the figures' report.md and data name runs relative to the experiment folder too). TensorBoard
-files and older checkpoints stay behind: `norml figures results/NAME` and `norml claims
+files and older checkpoints stay behind: `norml paper-figures results/NAME` and `norml claims
 results/` redraw everything from what is copied, and `norml train --resume` continues a run.
 """
 

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from norml.cli import main
-from norml.experiments import EXPERIMENTS, ExperimentError, run_experiment
+from norml_paper.experiments import EXPERIMENTS, ExperimentError, run_experiment
 
 
 def test_every_paper_figure_has_an_experiment():
@@ -60,8 +60,8 @@ def test_unknown_experiment_is_one_line_exit_2(capsys):
 
 
 def test_oracles_are_trainings_of_dr_on_one_held_out_task():
-    from norml.experiments import experiment_units, training_config
     from norml.presets import resolve_config
+    from norml_paper.experiments import experiment_units, training_config
 
     exp = EXPERIMENTS["hopper-reverse"]
     assert exp.trainings == ("norml", "maml", "dr", "oracle-0", "oracle-1")
@@ -71,3 +71,13 @@ def test_oracles_are_trainings_of_dr_on_one_held_out_task():
     config = resolve_config(exp.env, algo, overrides={**exp.overrides, **fields})
     assert (config.single_task, config.eval_tasks, config.iterations) == (1, 2, 100)
     assert training_config("norml") == ("norml", {})
+
+
+def test_experiment_errors_are_norml_errors_and_the_rollout_counts_default_to_the_papers():
+    import inspect
+
+    from norml.errors import NormlError
+
+    assert issubclass(ExperimentError, NormlError) and issubclass(ExperimentError, ValueError)
+    # None: norml.figures' default K (the paper's), as `norml experiment` passes without the flag
+    assert inspect.signature(run_experiment).parameters["rollout_counts"].default is None

@@ -1,15 +1,17 @@
-"""Final held-out returns over seeds for report.md and summary.json (used by norml/figures.py).
+"""Final held-out returns over seeds for report.md and summary.json (used by norml.figures).
 
 For every (env, algo) group: each seed's final `eval_post_return` (the last metrics row that
-has it), their mean, IQM with a stratified-bootstrap 95 % CI over seeds, the fraction of seeds
-that solve the task, and the probability that NoRML's final return beats each other
-algorithm's, with its bootstrap CI. A run is anything with `.seed`, `.name` (how reports
-name it) and `.metrics` (the rows of metrics.jsonl), so this module needs nothing from figures.py.
+has it), their mean, IQM with a stratified-bootstrap 95 % CI over seeds, and the probability
+that NoRML's final return beats each other algorithm's, with its bootstrap CI. Given solve
+thresholds (env -> (threshold, why); `make_figures`' `solve_thresholds`), it adds the fraction of
+seeds that solve each env's task. A run is anything with `.seed`, `.name` (how reports name it)
+and `.metrics` (the rows of metrics.jsonl), so this module needs nothing else of norml.figures.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from norml import statistics
@@ -17,17 +19,9 @@ from norml import statistics
 CONFIDENCE = 0.95
 BOOTSTRAP_SEED = 0
 SOURCE = "eval_post_return"
+NO_THRESHOLD = "no threshold defined for this env"
 
-# A seed solves a task when its final held-out return is >= the threshold; envs without one
-# (the half cheetah) get no solve fraction.
-SOLVE_THRESHOLDS = {
-    "point-sparse": (-2.0, "issue 10's target for the sparse point task"),
-    "point-shaped": (
-        -1.0,
-        "the paper, section 6: with the offset curves reach 'as high as -0.4', without it none above -1",
-    ),
-    "cartpole-sensor": (495.0, "500 is the maximum return (balanced for all 500 steps)"),
-}
+SolveThresholds = Mapping[str, tuple[float, str]]  # env -> (the final return that solves it, where it comes from)
 
 
 def fmt(x, digits: int = 3) -> str:
@@ -57,7 +51,8 @@ def _interval(ci: statistics.Interval | None) -> list[float] | None:
 
 
 def algorithm_summary(runs: list, threshold: float | None) -> dict:
-    """The final held-out returns of one (env, algo) group's runs (its seeds) and their statistics."""
+    """The final held-out returns of one (env, algo) group's runs (its seeds) and their statistics;
+    `solved` and `solve_fraction` stay None without a `threshold`."""
     seeds, paths, iterations, finals, left_out = [], [], [], [], []
     for run in runs:
         final = final_held_out(run.metrics)
@@ -97,11 +92,20 @@ def algorithm_summary(runs: list, threshold: float | None) -> dict:
     return out
 
 
-def env_summary(env: str, groups: dict[str, list], reference: str = "norml") -> dict:
+def env_summary(
+    env: str, groups: dict[str, list], solve_thresholds: SolveThresholds | None = None, reference: str = "norml"
+) -> dict:
     """algo -> algorithm_summary, and the probability of improvement of `reference` over every
-    other algorithm of the env (CI where both have at least 2 seeds)."""
-    threshold, why = SOLVE_THRESHOLDS.get(env, (None, "no threshold defined for this env"))
+    other algorithm of the env (CI where both have at least 2 seeds). With `solve_thresholds`
+    (env -> (threshold, why)) it also holds the env's `solve_threshold` and `threshold_source`
+    (None and NO_THRESHOLD for an env the mapping lacks); without, neither key."""
+    threshold: float | None = None
+    if solve_thresholds is not None:
+        threshold, why = solve_thresholds.get(env, (None, NO_THRESHOLD))
     algorithms = {algo: algorithm_summary(runs, threshold) for algo, runs in groups.items()}
+    if solve_thresholds is None:  # nothing solves or fails: no solve columns at all
+        for d in algorithms.values():
+            del d["solved"], d["solve_fraction"]
     improvement = {}
     x = algorithms.get(reference, {}).get("final_eval_post_return")
     for algo, d in algorithms.items():
@@ -117,16 +121,15 @@ def env_summary(env: str, groups: dict[str, list], reference: str = "norml") -> 
             "estimate": statistics.probability_of_improvement(x, y),
             "ci95": _interval(ci),
         }
-    return {
-        "solve_threshold": threshold,
-        "threshold_source": why,
-        "algorithms": algorithms,
-        "probability_of_improvement": improvement,
-    }
+    summary: dict[str, Any] = {}
+    if solve_thresholds is not None:
+        summary.update(solve_threshold=threshold, threshold_source=why)
+    return summary | {"algorithms": algorithms, "probability_of_improvement": improvement}
 
 
-def summarize(by_env: dict[str, dict[str, list]]) -> dict:
-    """The summary.json object: {env: env_summary} plus how the intervals were computed."""
+def summarize(by_env: dict[str, dict[str, list]], solve_thresholds: SolveThresholds | None = None) -> dict:
+    """The summary.json object: {env: env_summary} plus how the intervals were computed;
+    `solve_thresholds` as in `env_summary`."""
     return {
         "source": f"{SOURCE} of the last metrics.jsonl row that has it, per seed",
         "confidence": CONFIDENCE,
@@ -136,7 +139,7 @@ def summarize(by_env: dict[str, dict[str, list]]) -> dict:
             "seed": BOOTSTRAP_SEED,
         },
         "iqm": "25 % trimmed mean (rliable): floor(n/4) values dropped at each end; the plain mean for n < 4",
-        "envs": {env: env_summary(env, groups) for env, groups in by_env.items()},
+        "envs": {env: env_summary(env, groups, solve_thresholds) for env, groups in by_env.items()},
     }
 
 
@@ -145,7 +148,8 @@ def _ci_text(ci: list[float] | None) -> str:
 
 
 def report_lines(summary: dict, label: dict[str, str]) -> list[str]:
-    """report.md's section on final returns; `label` maps algo -> its name in the paper."""
+    """report.md's section on final returns of `summary` (from `summarize`), with solve columns
+    where it has solve thresholds; `label` maps algo -> its name in the report."""
     lines = [
         "## Final held-out return per seed",
         "",
@@ -158,50 +162,35 @@ def report_lines(summary: dict, label: dict[str, str]) -> list[str]:
     ]
     for env, e in summary["envs"].items():
         lines += [f"### {env}", ""]
-        threshold = e["solve_threshold"]
-        lines += [
-            f"Solved: final return >= {threshold} ({e['threshold_source']})."
-            if threshold is not None
-            else f"No solve threshold ({e['threshold_source']}).",
-            "",
-        ]
+        solving = "solve_threshold" in e  # summarize was given solve thresholds
+        if solving:
+            threshold = e["solve_threshold"]
+            lines += [
+                f"Solved: final return >= {threshold} ({e['threshold_source']})."
+                if threshold is not None
+                else f"No solve threshold ({e['threshold_source']}).",
+                "",
+            ]
         rows, stat_rows = [], []
         for algo, d in e["algorithms"].items():
-            solved = d["solved"] or [None] * len(d["seeds"])
+            name = label.get(algo, algo)
+            solved = d.get("solved") or [None] * len(d["seeds"])
             for seed, iteration, value, ok in zip(
                 d["seeds"], d["iterations"], d["final_eval_post_return"], solved, strict=True
             ):
-                rows.append(
-                    [
-                        label.get(algo, algo),
-                        str(seed),
-                        str(iteration),
-                        fmt(value),
-                        "n/a" if ok is None else ("yes" if ok else "no"),
-                    ]
-                )
+                row = [name, str(seed), str(iteration), fmt(value)]
+                rows.append(row + ["n/a" if ok is None else ("yes" if ok else "no")] if solving else row)
             for skipped in d["left_out"]:
-                rows.append([label.get(algo, algo), str(skipped["seed"]), "-", "left out: " + skipped["reason"], "-"])
-            stat_rows.append(
-                [
-                    label.get(algo, algo),
-                    str(len(d["seeds"])),
-                    fmt(d["mean"]),
-                    fmt(d["iqm"]),
-                    _ci_text(d["iqm_ci95"]),
-                    fmt(d["solve_fraction"], 2),
-                ]
-            )
+                row = [name, str(skipped["seed"]), "-", "left out: " + skipped["reason"]]
+                rows.append(row + ["-"] if solving else row)
+            stats = [name, str(len(d["seeds"])), fmt(d["mean"]), fmt(d["iqm"]), _ci_text(d["iqm_ci95"])]
+            stat_rows.append(stats + [fmt(d["solve_fraction"], 2)] if solving else stats)
             if len(set(d["iterations"])) > 1:
-                lines += [
-                    f"- {label.get(algo, algo)}: the seeds' final evaluations are at different iterations "
-                    f"{d['iterations']}",
-                    "",
-                ]
-        lines += markdown_table(["algorithm", "seed", "iteration", "final eval_post_return", "solved"], rows) + [""]
-        lines += markdown_table(["algorithm", "seeds", "mean", "IQM", "IQM 95 % CI", "solve fraction"], stat_rows) + [
-            ""
-        ]
+                lines += [f"- {name}: the seeds' final evaluations are at different iterations {d['iterations']}", ""]
+        seed_header = ["algorithm", "seed", "iteration", "final eval_post_return"]
+        stat_header = ["algorithm", "seeds", "mean", "IQM", "IQM 95 % CI"]
+        lines += markdown_table(seed_header + ["solved"] if solving else seed_header, rows) + [""]
+        lines += markdown_table(stat_header + ["solve fraction"] if solving else stat_header, stat_rows) + [""]
         if e["probability_of_improvement"]:
             lines += markdown_table(
                 ["X vs Y", "P(X > Y)", "95 % CI"],

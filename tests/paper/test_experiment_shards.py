@@ -8,8 +8,15 @@ import pytest
 
 from norml import run_dir
 from norml.cli import main
-from norml.experiments import EXPERIMENTS, ExperimentError, _seed_plan, experiment_units, run_experiment, shard_units
 from norml.training.loggers import is_timing_key
+from norml_paper.experiments import (
+    EXPERIMENTS,
+    ExperimentError,
+    _seed_plan,
+    experiment_units,
+    run_experiment,
+    shard_units,
+)
 
 ALGOS = ("maml-laf", "norml")  # fig4's algorithms, one seed (0) each
 

@@ -12,7 +12,7 @@ Decision rules (fixed before looking at the results):
 - "X converges faster than Y": the same on each seed's first evaluation that reaches the solve
   threshold (a seed that never reaches it counts as after the last evaluation).
 - "solves" / "cannot solve": the fraction of seeds whose final held-out return reaches the env's
-  solve threshold (norml.seed_summary.SOLVE_THRESHOLDS).
+  solve threshold (norml_paper.figures.SOLVE_THRESHOLDS).
 - The cheetah's pitch (Fig. 6b, one seed): DR's pitch standard deviation above fine-tuned NoRML's,
   and DR's mean return within 10 % of NoRML's (the paper's "similar return").
 - Rollouts needed (Fig. 7): the fewest K whose post-adaptation return is within 90 % of the best K.
@@ -26,11 +26,11 @@ Decision rules (fixed before looking at the results):
   - "closes half the gap": the IQM of (post - DR) / (oracle - DR) is at least 0.5; the claim
     fails when the CI's upper end is below 0.5, and is inconclusive in between.
 
-Layout: norml/claims/measure.py reads the results and measures (`Results`, `finals`, `compare`,
-...); norml/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the markdown table.
+Layout: norml_paper/claims/measure.py reads the results and measures (`Results`, `finals`,
+`compare`, ...); norml_paper/claims/table.py holds the claims (`CLAIMS`), `claims_table` and the markdown table.
 """
 
-from norml.claims.measure import (
+from norml_paper.claims.measure import (
     BEGIN,
     END,
     FAILS,
@@ -45,7 +45,7 @@ from norml.claims.measure import (
     finished,
     first_solved,
 )
-from norml.claims.table import CLAIMS, Check, claims_table, markdown, write_readme_section
+from norml_paper.claims.table import CLAIMS, Check, claims_table, markdown, write_readme_section
 
 __all__ = [
     "BEGIN",

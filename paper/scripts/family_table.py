@@ -1,6 +1,6 @@
 """Held-out returns of the MuJoCo-family experiments: meta-policy, theta + offset, adapted.
 
-usage: python scripts/family_table.py results/ [--families hopper-swap,...] [--json OUT]
+usage: python paper/scripts/family_table.py results/ [--families hopper-swap,...] [--json OUT]
 
 For each `results/FAMILY/ALGO/seed_<s>/` with a final checkpoint, `norml eval`'s evaluation
 (norml.evaluation.evaluate_run) on the family's held-out tasks, adapting from K =

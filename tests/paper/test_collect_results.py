@@ -1,15 +1,15 @@
-"""scripts/collect_results.py: results/ keeps what the figures, the claims and a resume need."""
+"""paper/scripts/collect_results.py: results/ keeps what the figures, the claims and a resume need."""
 
 import json
 
 import pytest
 
 from norml.cli import main
-from norml.experiments import run_experiment
+from norml_paper.experiments import run_experiment
 
 
 @pytest.mark.slow
-def test_collected_results_redraw_check_claims_and_resume(tmp_path, script_module):
+def test_collected_results_redraw_check_claims_and_resume(tmp_path, paper_script):
     run_experiment(
         "fig4",
         tmp_path / "fig4",
@@ -18,7 +18,7 @@ def test_collected_results_redraw_check_claims_and_resume(tmp_path, script_modul
         overrides={"checkpoint_every": 2, "keep_checkpoints": 2},
         rollout_counts=(1,),
     )
-    collect = script_module("collect_results")
+    collect = paper_script("collect_results")
     assert collect.main([str(tmp_path / "fig4"), "--into", str(tmp_path / "results"), "--commit", "abc123"]) == 0
     out = tmp_path / "results" / "fig4"
     run = out / "norml" / "seed_0"
@@ -66,10 +66,10 @@ def _fake_run(root, keep, small_config):
         (3, "all", ["latest", "step_000001", "step_000002"]),
     ],
 )
-def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, script_module, small_config):
+def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, paper_script, small_config):
     _fake_run(tmp_path, keep, small_config)
     assert (
-        script_module("collect_results").main(
+        paper_script("collect_results").main(
             [str(tmp_path / "exp"), "--into", str(tmp_path / "results"), "--checkpoints", mode]
         )
         == 0
@@ -79,14 +79,14 @@ def test_checkpoint_modes_choose_what_is_copied(tmp_path, keep, mode, expected, 
     assert not (copied / "tensorboard").exists()
 
 
-def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, script_module, small_config):
+def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, paper_script, small_config):
     # fig7's norml is a link to fig6b's run: results/ must hold a real copy of it
     run = _fake_run(tmp_path / "fig6b", 3, small_config)
     exp = tmp_path / "fig7"
     (exp / "norml").mkdir(parents=True)
     (exp / "norml" / "seed_0").symlink_to(run, target_is_directory=True)
     (exp / "norml" / "seed_0_loop").symlink_to(exp, target_is_directory=True)  # a link back up the tree
-    assert script_module("collect_results").main([str(exp), "--into", str(tmp_path / "results")]) == 0
+    assert paper_script("collect_results").main([str(exp), "--into", str(tmp_path / "results")]) == 0
     copied = tmp_path / "results" / "fig7" / "norml" / "seed_0"
     assert not copied.is_symlink() and (copied / "metrics.jsonl").read_text() == '{"iteration": 1}\n'
     assert sorted(p.name for p in (copied / "checkpoints").iterdir()) == ["latest", "step_000002"]
@@ -96,12 +96,12 @@ def test_a_symlinked_run_is_copied_for_real_and_a_link_loop_ends(tmp_path, scrip
     assert provenance["source"] == "fig7" and str(tmp_path) not in text  # no path of this machine
 
 
-def test_a_run_that_cannot_be_read_stops_the_copy_with_one_line(tmp_path, script_module, small_config, capsys):
+def test_a_run_that_cannot_be_read_stops_the_copy_with_one_line(tmp_path, paper_script, small_config, capsys):
     run = _fake_run(tmp_path, 3, small_config)
     (run.parent / "seed_1").mkdir()
     (run.parent / "seed_1" / "config.json").write_text("{not json")
     results = tmp_path / "results"
-    assert script_module("collect_results").main([str(tmp_path / "exp"), "--into", str(results)]) == 2
+    assert paper_script("collect_results").main([str(tmp_path / "exp"), "--into", str(results)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("collect_results: error:") and "config.json is not valid JSON" in err, err
     assert err.count("\n") == 1 and not results.exists()  # nothing half-copied
