@@ -9,9 +9,9 @@ from norml_paper.experiments import run_experiment
 
 
 @pytest.mark.slow
-def test_collected_results_redraw_check_claims_and_resume(tmp_path, paper_script):
+def test_collected_results_redraw_check_claims_and_resume(tmp_path, paper_script, tiny_fig4):
     run_experiment(
-        "fig4",
+        tiny_fig4,
         tmp_path / "fig4",
         iterations=4,
         log=lambda m: None,

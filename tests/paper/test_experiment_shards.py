@@ -78,17 +78,17 @@ def test_finished_seeds_stay_out_of_training_and_the_others_group_by_checkpoint(
     assert groups == [(None, [4, 5]), (2, [1, 2]), (3, [3])]
 
 
-def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
+def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys, tiny_fig4):
     shared = tmp_path / "shared"
     for shard in ("0/2", "1/2"):
-        assert main(["experiment", "fig4", "--out", str(shared), "--iterations", "2", "--shard", shard]) == 0
+        assert main(["experiment", tiny_fig4, "--out", str(shared), "--iterations", "2", "--shard", shard]) == 0
     out = capsys.readouterr().out
     assert "maml-laf: training 1 seed(s)" in out and "norml: training 1 seed(s)" in out
     assert "no figures" in out and not (shared / "figures").exists()  # a shard only trains
     seed_runs = [run_dir.seed_dir(shared / algo, 0) for algo in ALGOS]
     stamps = {p: (p / run_dir.METRICS).stat().st_mtime_ns for p in seed_runs}
 
-    final = ["experiment", "fig4", "--out", str(shared), "--iterations", "2", "--rollout-counts", "1"]
+    final = ["experiment", tiny_fig4, "--out", str(shared), "--iterations", "2", "--rollout-counts", "1"]
     assert main(final) == 0  # the final pass
     out = capsys.readouterr().out
     assert "maml-laf: done" in out and "norml: done" in out
@@ -97,7 +97,7 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
     assert (shared / "figures" / "trajectories_point-shaped.png").exists()
     assert (shared / "figures" / "report.md").exists()
 
-    alone = run_experiment("fig4", tmp_path / "alone", iterations=2, log=lambda line: None, rollout_counts=(1,))
+    alone = run_experiment(tiny_fig4, tmp_path / "alone", iterations=2, log=lambda line: None, rollout_counts=(1,))
     assert sorted(alone["trained"]) == [("maml-laf", 0), ("norml", 0)]
     for algo in ALGOS:  # the same seeds and configs, one seed per program either way: bit for bit
         a, b = run_dir.seed_dir(shared / algo, 0), run_dir.seed_dir(tmp_path / "alone" / algo, 0)
@@ -105,12 +105,12 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys):
         assert run_dir.read_metadata(a)["config"] == run_dir.read_metadata(b)["config"]
 
 
-def test_the_final_pass_trains_only_unfinished_seeds(tmp_path):
+def test_the_final_pass_trains_only_unfinished_seeds(tmp_path, tiny_fig4):
     out, logs = tmp_path / "e", []
     common = dict(iterations=4, seeds=(0, 1), overrides={"checkpoint_every": 2}, log=logs.append, rollout_counts=(1,))
     # the units sorted: (maml-laf, 0), (maml-laf, 1), (norml, 0), (norml, 1); 4 shards, one each
-    assert run_experiment("fig4", out, shard=(0, 4), **common)["trained"] == [("maml-laf", 0)]
-    assert run_experiment("fig4", out, shard=(1, 4), **common)["trained"] == [("maml-laf", 1)]
+    assert run_experiment(tiny_fig4, out, shard=(0, 4), **common)["trained"] == [("maml-laf", 0)]
+    assert run_experiment(tiny_fig4, out, shard=(1, 4), **common)["trained"] == [("maml-laf", 1)]
     laf = out / "maml-laf"
     finished = _numbers(run_dir.seed_dir(laf, 1))
     shutil.rmtree(run_dir.step_dir(run_dir.seed_dir(laf, 1), 4))  # seed 1 cut after its checkpoint 2
@@ -118,7 +118,7 @@ def test_the_final_pass_trains_only_unfinished_seeds(tmp_path):
     stamp = seed_0.stat().st_mtime_ns
     logs.clear()
 
-    result = run_experiment("fig4", out, **common)  # the final pass
+    result = run_experiment(tiny_fig4, out, **common)  # the final pass
     assert sorted(result["trained"]) == [("maml-laf", 1), ("norml", 0), ("norml", 1)]
     assert "maml-laf: seed(s) 0 done, skipped" in logs
     assert any(line.startswith("maml-laf: resuming from iteration 2 1 seed(s) (1)") for line in logs)

@@ -22,9 +22,9 @@ def test_every_locomotion_family_has_its_experiment():
     assert all(EXPERIMENTS[f].env == f for f in families)
 
 
-def test_experiment_trains_resumes_and_draws(tmp_path, capsys):
+def test_experiment_trains_resumes_and_draws(tmp_path, capsys, tiny_fig4):
     out = tmp_path / "e"
-    argv = ["experiment", "fig4", "--out", str(out), "--iterations", "4", "--rollout-counts", "1,3"]
+    argv = ["experiment", tiny_fig4, "--out", str(out), "--iterations", "4", "--rollout-counts", "1,3"]
     assert main(argv) == 0
     assert "norml: training" in capsys.readouterr().out
     for algo in ("norml", "maml-laf"):
@@ -35,7 +35,7 @@ def test_experiment_trains_resumes_and_draws(tmp_path, capsys):
     counts = json.loads((out / "figures" / "rollout_counts_point-shaped.json").read_text())
     assert counts["rollout_counts"] == [1, 3]  # the flag's K, not the paper's six
     logs = []
-    run_experiment("fig4", out, iterations=4, log=logs.append, rollout_counts=(2,))  # everything done
+    run_experiment(tiny_fig4, out, iterations=4, log=logs.append, rollout_counts=(2,))  # everything done
     assert any("norml: done" in line for line in logs) and not any("training" in line for line in logs)
     counts = json.loads((out / "figures" / "rollout_counts_point-shaped.json").read_text())
     assert counts["rollout_counts"] == [2]
