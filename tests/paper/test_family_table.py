@@ -8,6 +8,7 @@ from norml.evaluation import evaluate_run
 
 def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys, paper_script):
     tiny = ["--iterations", "3", "--num-tasks", "2", "--rollouts-per-task", "3", "--eval-every", "0", "--quiet"]
+    tiny += ["--eval-tasks", "2", "--policy-hidden", "8", "--advantage-hidden", "8"]  # the table's evaluation: 2 tasks
     for algo in ("norml", "maml-laf"):
         out = tmp_path / "point-shaped" / algo
         assert main(["train", "--env", "point-shaped", "--algo", algo, "--seeds", "0,1", "--out", str(out), *tiny]) == 0
