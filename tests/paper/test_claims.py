@@ -68,6 +68,28 @@ def test_a_reversed_outcome_does_not_hold_and_overlap_is_inconclusive(tmp_path):
     )
 
 
+FRESH = "NoRML is reliable on the sparse point task: 9 of 10 fresh seeds at >= -2.5, none below -5"
+
+
+@pytest.mark.parametrize(
+    ("finals", "status"),
+    [
+        ([-1.8] * 9 + [-2.51], HOLDS),  # one seed may miss the bar
+        ([-1.8] * 8 + [-2.51, -2.6], FAILS),  # two may not
+        ([-1.8] * 9 + [-5.2], FAILS),  # and none may collapse
+        ([-1.8] * 9, "inconclusive"),  # too few seeds to decide
+    ],
+)
+def test_the_fresh_seed_reliability_claim_follows_its_rule(tmp_path, finals, status):
+    for seed, value in enumerate(finals):
+        write_run(tmp_path, "point-sparse-fresh", "norml", 200 + seed, "point-sparse", [-90, value])
+    v = verdicts(tmp_path)[FRESH]
+    assert v.status == status
+    if status != "inconclusive":
+        assert f"{sum(x >= -2.5 for x in finals)} at >= -2.5" in v.result
+    assert verdicts(tmp_path / "none")[FRESH].status == NOT_RUN
+
+
 def test_unfinished_runs_do_not_count(tmp_path):
     env = "point-sparse"
     for seed in range(3):

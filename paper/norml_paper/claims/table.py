@@ -389,6 +389,38 @@ def _closes_half(family):
     return check
 
 
+def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float, seeds: int):
+    """At least `seeds - 1` of `seeds` finished fresh seeds end at `bar` or above, none below `floor`."""
+
+    def check(results):
+        runs = _need(results, experiment, (algo,))
+        if runs is None:
+            return "", NOT_RUN
+        values = finals(runs[algo])
+        if len(values) < seeds:
+            return f"{algo}: {describe(values)}; {seeds} seeds needed", INCONCLUSIVE
+        above, below = sum(v >= bar for v in values), sum(v < floor for v in values)
+        iqm = statistics.interquartile_mean_ci(values, seed=0)
+        text = (
+            f"{algo}: IQM {fmt(iqm.estimate, 2)} [{fmt(iqm.low, 2)}, {fmt(iqm.high, 2)}], {len(values)} seeds "
+            f"({' / '.join(fmt(v, 2) for v in values)}); {above} at >= {bar:g}, {below} below {floor:g}"
+        )
+        return text, HOLDS if above >= len(values) - 1 and below == 0 else FAILS
+
+    return check
+
+
+RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
+    (
+        "NoRML is reliable on the sparse point task: 9 of 10 fresh seeds at >= -2.5, none below -5",
+        "beyond the paper",
+        "-",
+        "point-sparse-fresh",
+        _reliable_on_fresh_seeds("point-sparse-fresh", "norml", bar=-2.5, floor=-5.0, seeds=10),
+    ),
+)
+
+
 ADAPTATION_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = tuple(
     claim
     for family in REVERSE_FAMILIES
@@ -441,7 +473,7 @@ def claims_table(results_root: str | Path) -> list[Verdict]:
     """One Verdict per claim (the paper's, then those beyond it), measured on `results_root`."""
     results = Results(results_root)
     verdicts = []
-    for claim, where, paper, setting, check in CLAIMS + ADAPTATION_CLAIMS:
+    for claim, where, paper, setting, check in CLAIMS + RELIABILITY_CLAIMS + ADAPTATION_CLAIMS:
         result, status = check(results)
         verdicts.append(Verdict(claim, where, paper, setting, result or "-", status))
     return verdicts
