@@ -182,8 +182,10 @@ def specificity(matrix) -> float:
     n = m.shape[0]
     if n < 2:
         return math.nan
-    diagonal = np.trace(m) / n
-    return float(diagonal - (m.sum() - np.trace(m)) / (n * (n - 1)))
+    # the mean over i != j of the gains m[j, j] - m[i, j]: the same quantity as the difference of
+    # the two means, and exactly 0 (not a rounding residue) when every row is the same
+    gains = np.diag(m)[None, :] - m
+    return float(gains.sum() / (n * (n - 1)))
 
 
 def cross_task_run(

@@ -36,6 +36,9 @@ def test_specificity_is_mean_diagonal_minus_mean_off_diagonal():
     m = [[1.0, -2.0, -4.0], [0.0, 3.0, -1.0], [-3.0, 1.0, 2.0]]
     assert specificity(m) == pytest.approx(2.0 - (-9.0 / 6.0))
     assert specificity(np.ones((4, 4)) * 7.0) == 0.0  # identical rows: nothing task-specific
+    # identical rows of unequal columns: exactly 0 too, whatever order the sums take
+    rows = np.tile([[194.5, 0.1, -3.3e-4, 87.123456789]], (4, 1))
+    assert specificity(rows) == 0.0
     assert math.isnan(specificity([[5.0]]))
     with pytest.raises(ValueError, match="square"):
         specificity([[1.0, 2.0]])
