@@ -44,14 +44,14 @@ def _best_of(fn, repeats: int) -> float:
 def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict | None = None) -> dict:
     config = resolve_config(env, algo, overrides={"iterations_per_call": iterations, **(overrides or {})})
     learner = MetaLearner.from_config(config)
-    state = init_states(learner, [0])  # one run: a leading seed axis of one
+    state = init_states(learner, [0])  # one run: a leading runs axis of one
     runner = make_chunk_runner(learner, state)
     start = time.perf_counter()
     compiled = runner.lower(state, iterations).compile()
     compile_seconds = time.perf_counter() - start
     _, metrics = jax.block_until_ready(compiled(state, iterations))  # warm-up
     per_iteration = _best_of(lambda: compiled(state, iterations), repeats) / iterations
-    valid_steps = float(metrics["env_steps"][:iterations].sum()) / iterations
+    valid_steps = float(metrics["env_steps"][:, :iterations].sum()) / iterations  # [runs, chunk]
 
     tasks = learner.env.sample_tasks(jax.random.key(1), config.num_tasks)
     theta = jax.tree_util.tree_map(lambda x: x[0], state.params["policy"])

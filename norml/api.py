@@ -22,7 +22,8 @@ from norml.config import TrainConfig
 from norml.envs.base import Env
 from norml.errors import ConfigError
 from norml.presets import resolve_config
-from norml.training.train import TrainResult, train_runs
+from norml.training.train import TrainResult
+from norml.training.train import train as train_configs
 
 Metrics = list[dict[str, Any]]
 Progress = Callable[[int, int, dict[str, Any]], None]  # (iteration reached, total iterations, latest metrics)
@@ -81,8 +82,7 @@ def train(
         for key in ("env", "algo"):
             file_fields.pop(key, None)
         resolved = resolve_config(name, algo, file_fields, fields, network)
-    if seeds is not None:
-        seeds = [int(s) for s in seeds]
+    configs = resolved if seeds is None else [resolved.replace(seed=int(s)) for s in seeds]
     report, close = _progress(progress, resolved, several=seeds is not None)
     on_chunk = callback
     if report is not None:
@@ -93,7 +93,7 @@ def train(
             report(chunk)
 
     try:
-        return train_runs(resolved, out, seeds=seeds, force=force, resume=resume, on_chunk=on_chunk)
+        return train_configs(configs, out, force=force, resume=resume, on_chunk=on_chunk)
     finally:
         close()
 

@@ -11,7 +11,8 @@ task-specific its adaptation is.
 * `adaptation_summary`: those numbers over seeds, with IQMs and 95 % stratified-bootstrap CIs.
 
 Every held-out evaluation (training's too) runs `MetaLearner.evaluate` (or `cross_task`) on the
-env's first N held-out tasks, `heldout_tasks(N)`; `heldout_program` is that evaluation, jitted.
+env's first N held-out tasks, `heldout_tasks(N)`: `heldout_evaluation` is that evaluation (training
+compiles it into its own program), `heldout_program` the same, jitted.
 
 Random numbers: one rule, `heldout_key(seed, stream)` = `fold_in(key(seed), stream)`.
 * Training's evaluation after `iteration` iterations: `heldout_key(EVAL_SEED, iteration)`, the same
@@ -49,6 +50,7 @@ __all__ = [
     "adaptation_summary",
     "cross_task_run",
     "evaluate_run",
+    "heldout_evaluation",
     "heldout_key",
     "heldout_program",
     "needs_adaptation",
@@ -72,7 +74,7 @@ def heldout_key(seed: int, stream) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), stream)
 
 
-def heldout_program(
+def heldout_evaluation(
     learner: MetaLearner,
     num_tasks: int | None = None,
     adapt_rollouts: int | None = None,
@@ -80,20 +82,30 @@ def heldout_program(
     adapt_steps: int = 1,
     deterministic: bool = False,
     offset_only: bool = False,
-) -> Callable[[dict, jax.Array], dict]:
-    """The jitted held-out evaluation (params, key) -> `learner.evaluate`'s episode returns
-    [tasks, E] on the env's first `num_tasks` held-out tasks (default: the config's eval_tasks);
-    K, E, adapt_steps, deterministic and offset_only as `MetaLearner.evaluate` takes them."""
-    import jax
+) -> Callable[..., dict]:
+    """The held-out evaluation, not jitted: `evaluate(params, key, bound=None)` -> `learner.evaluate`'s
+    episode returns [tasks, E] on the env's first `num_tasks` held-out tasks (default: the config's
+    eval_tasks); K, E, adapt_steps, deterministic and offset_only as `MetaLearner.evaluate` takes them.
 
+    `bound`: `learner` reading traced hyperparameters inside a caller's program (training's); the
+    tasks are drawn here, outside any program, so every caller scores the same tasks' bits."""
     tasks = learner.env.heldout_tasks(num_tasks or learner.config.eval_tasks)
 
-    def evaluate(params, key):
-        return learner.evaluate(
+    def evaluate(params, key, bound: MetaLearner | None = None):
+        return (learner if bound is None else bound).evaluate(
             params, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
         )
 
-    return jax.jit(evaluate)
+    return evaluate
+
+
+def heldout_program(learner: MetaLearner, *options: Any, **keyword_options: Any) -> Callable[[dict, jax.Array], dict]:
+    """`heldout_evaluation(learner, *options, **keyword_options)`, jitted: (params, key) -> episode
+    returns [tasks, E]."""
+    import jax
+
+    evaluate = heldout_evaluation(learner, *options, **keyword_options)
+    return jax.jit(lambda params, key: evaluate(params, key))
 
 
 def evaluate_run(

@@ -215,7 +215,7 @@ def run_experiment(
     from norml import parallel
     from norml.figures import FiguresError, make_figures, rollout_counts_or_default
     from norml.presets import resolve_config
-    from norml.training.train import train_seeds
+    from norml.training.train import train
 
     writer = parallel.is_writer()
     log = log if writer else _quiet
@@ -268,7 +268,8 @@ def run_experiment(
             what = "training" if reached is None else f"resuming from iteration {reached}"
             log(f"{algo}: {what} {len(group)} seed(s) ({_names(group)}) x {config.iterations} iterations")
             # seeds with no checkpoint yet begin anew (force); the others resume together
-            train_seeds(config, group, target, force=reached is None, resume=reached is not None, devices=devices)
+            configs = [config.replace(seed=s) for s in group]
+            train(configs, target, force=reached is None, resume=reached is not None, devices=devices)
             result["trained"].extend((algo, s) for s in group)
     if shard is not None:
         log(

@@ -13,7 +13,9 @@ it stand. Any other line that is not a JSON row with an integer "iteration" is d
 error, unless it lies past `upto` (rows after a resume's checkpoint are dropped and redone).
 
 Training, figures, experiments, the command line and deploy read and write run directories
-through this module; checkpoint.py owns the bytes of a checkpoint (save/load of states).
+through this module; checkpoint.py owns the bytes of a checkpoint (save/load of states). A
+training holds its directory through `RunDir`: checked and locked once, resumed, its
+config.json and metrics.jsonl written, a multi-seed run's seed_<s>/ children aligned.
 """
 
 from __future__ import annotations
@@ -365,3 +367,78 @@ def align_seeds(out_dir: str | Path, seed_list: list[int]) -> int:
     for d in dirs:
         set_latest(d, step_name(max(common)))
     return max(common)
+
+
+# ---------------------------------------------------------------------------------- a training's hold
+class RunDir:
+    """The run directory of one training: its one check, its lock, its files and its resume.
+
+    One run is DIR itself; a multi-seed run (`seeds`) is a parent DIR with one ordinary run
+    directory DIR/seed_<s>/ per seed (entry i of the training is `dirs[i]`). A new run (not
+    `resume`) refuses a DIR that holds a run unless `force`; a resumed one continues from the
+    latest checkpoint (every seed from their newest common one).
+    """
+
+    def __init__(self, path: str | Path, seeds: list[int] | None = None, *, force: bool = False, resume: bool = False):
+        if seeds is not None and (not seeds or len(set(seeds)) != len(seeds)):
+            raise RunDirError(f"seeds must be distinct and at least one, got {seeds}")
+        self.path = Path(path)
+        self.seeds = None if seeds is None else [int(s) for s in seeds]
+        self.force, self.resume = force, resume
+        self.writer = True  # False in the processes of a multi-process run that only read
+
+    @classmethod
+    def existing(cls, path: str | Path) -> RunDir:
+        """The run in `path` to resume: a single run, or a multi-seed one (its seed_<s>/ directories)."""
+        return cls(path, seeds(path), resume=True)
+
+    @property
+    def dirs(self) -> list[Path]:
+        """The run directory of each entry of the training: DIR, or DIR/seed_<s>/ per seed."""
+        return [self.path] if self.seeds is None else [seed_dir(self.path, s) for s in self.seeds]
+
+    @contextlib.contextmanager
+    def held(self, writer: bool = True) -> Iterator[RunDir]:
+        """The `with` block holding every run directory: a new run's checked (`prepare`), then
+        each locked (`locked`); a resumed multi-seed run's seeds aligned (`align_seeds`).
+
+        `writer=False` (a process of a multi-process run other than process 0) touches nothing.
+        """
+        self.writer = writer
+        with contextlib.ExitStack() as stack:
+            if writer:
+                for path in self.dirs:
+                    if not self.resume:
+                        prepare(path, self.force)
+                    stack.enter_context(locked(path, create=not self.resume))
+                if self.resume and self.seeds is not None:  # every seed resumes from the same iteration
+                    align_seeds(self.path, self.seeds)
+            yield self
+
+    def start(self, configs: list[TrainConfig]) -> None:
+        """A new run: each entry's config.json and an empty metrics.jsonl (the writer only)."""
+        if self.writer:
+            for path, config in zip(self.dirs, configs, strict=True):
+                write_config(path, config)
+                start_metrics(path)
+
+    def checkpoint_to_resume(self, index: int) -> Path:
+        """The checkpoint entry `index` resumes from (RunDirError for a new run)."""
+        if not self.resume:
+            raise RunDirError(f"{str(self.path)!r} is a new run: there is nothing to resume")
+        return checkpoint_dir(self.dirs[index])
+
+    def resumed_metrics(self, index: int, config: TrainConfig, iteration: int) -> list[dict[str, Any]]:
+        """Entry `index`'s rows up to its checkpoint `iteration`, the file cut back to them, and its
+        config.json rewritten with `config` (overrides given on resume are recorded); the writer only
+        changes files."""
+        path = self.dirs[index]
+        kept = metrics_for_resume(path, iteration, cut=self.writer)
+        if self.writer:
+            write_config(path, config)
+        return kept
+
+    def append_metrics(self, index: int, rows: list[dict[str, Any]]) -> None:
+        """Append `rows` to entry `index`'s metrics.jsonl (the writer only)."""
+        if self.writer:
+            append_metrics(self.dirs[index], rows)

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from norml.presets import resolve_config
-from norml.training.train import train_seeds
+from norml.training.train import train
 
 SMALL = {
     "num_tasks": 4,
@@ -41,7 +41,7 @@ CASES = {  # (env, algo, extra fields, seeds)
 def run(case: str) -> dict:
     env, algo, extra, seeds = CASES[case]
     config = resolve_config(env, algo, overrides={**SMALL, **extra})
-    results = {d: train_seeds(config, seeds, devices=d) for d in (1, 2)}
+    results = {d: train([config.replace(seed=s) for s in seeds], devices=d) for d in (1, 2)}
     diffs = [
         float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
         for r1, r2 in zip(results[1], results[2], strict=True)

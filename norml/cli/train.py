@@ -58,7 +58,7 @@ def add_parsers(sub) -> None:
 
 
 def _resolve_resume(args, file_fields, overrides):
-    """The config and the seeds of the run being resumed (one run dir, or seed_<s>/ dirs)."""
+    """The run being resumed (a RunDir: one run dir, or seed_<s>/ dirs), its config and its iteration."""
     from norml import run_dir
     from norml.config import apply_overrides, validate
     from norml.training import checkpoint
@@ -68,15 +68,14 @@ def _resolve_resume(args, file_fields, overrides):
         raise CliError("--resume continues a run in its own directory; drop --out")
     if args.network or args.seeds:
         raise CliError("--network and --seeds are fixed by the run being resumed; drop them")
-    seeds = run_dir.seeds(out)  # None: a single run
-    probe = run_dir.seed_dir(out, seeds[0]) if seeds else out
-    meta = checkpoint.read_meta(run_dir.checkpoint_dir(probe))
+    run = run_dir.RunDir.existing(out)
+    meta = checkpoint.read_meta(run_dir.checkpoint_dir(run.dirs[0]))
     stored = checkpoint.config_of(meta)
     for key, value in (("env", args.env), ("algo", args.algo)):
         if value is not None and value != getattr(stored, key):
             raise CliError(f"--{key} {value} does not match the run's {key} {getattr(stored, key)!r}")
     config = validate(apply_overrides(apply_overrides(stored, file_fields), overrides))
-    return config, str(out), seeds, meta["iteration"]
+    return run, config, meta["iteration"]
 
 
 def run(args) -> int:
@@ -84,14 +83,14 @@ def run(args) -> int:
 
     from norml import parallel
     from norml.presets import resolve_config
-    from norml.run_dir import prepare, seed_dir
-    from norml.training.train import train, train_seeds
+    from norml.run_dir import RunDir
+    from norml.training.train import train
 
     file_fields = load_config_file(args.config) if args.config else {}
     overrides = config_overrides(args)
     done_before = 0
     if args.resume:
-        config, out, seeds, done_before = _resolve_resume(args, file_fields, overrides)
+        run_dir, config, done_before = _resolve_resume(args, file_fields, overrides)
     else:
         if not args.env or not args.algo:
             raise CliError("train needs --env and --algo (or --resume DIR)")
@@ -105,9 +104,9 @@ def run(args) -> int:
             Path("runs")
             / f"{config.env.rpartition(':')[2]}-{config.algo}-{label}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
         )
-        # refuse a used or unwritable directory before any work (process 0 writes)
-        for path in ([seed_dir(out, s) for s in seeds] if seeds else [out]) if parallel.is_writer() else []:
-            prepare(path, args.force)
+        run_dir = RunDir(out, seeds, force=args.force)
+    seeds = run_dir.seeds
+    configs = [config.replace(seed=s) for s in seeds] if seeds else [config]
     bar = None
     if not args.quiet and parallel.is_writer():
         from tqdm import tqdm
@@ -116,21 +115,15 @@ def run(args) -> int:
         bar.update(done_before)
         bar.set_postfix_str("compiling the training program (seconds to minutes, once)", refresh=True)
 
-    def on_chunk(chunk):
+    def on_chunk(runs):
         if bar is not None:
-            runs = chunk if seeds else [chunk]
             pre = sum(r[-1]["pre_return"] for r in runs) / len(runs)
             post = sum(r[-1]["post_return"] for r in runs) / len(runs)
             bar.set_postfix(pre=f"{pre:.3f}", post=f"{post:.3f}", refresh=False)
             bar.update(len(runs[0]))
 
     try:  # a RunDirError, CheckpointError or NonFiniteError goes on to main, once the bar is closed
-        if seeds:
-            results = train_seeds(
-                config, seeds, out, force=True, on_chunk=on_chunk, resume=bool(args.resume), devices=devices
-            )
-        else:
-            results = [train(config, out, force=True, on_chunk=on_chunk, resume=bool(args.resume), devices=devices)]
+        results = train(configs, run_dir, on_chunk=on_chunk, devices=devices)
     finally:
         if bar is not None:
             bar.close()
@@ -149,7 +142,7 @@ def run(args) -> int:
             f"  seed {seed}: {_held_out(result.metrics)}training pre_return {result.final('pre_return', window):.4f}, "
             f"post_return {result.final('post_return', window):.4f} (mean of the last {window} iterations)"
         )
-    print(f"  wrote {out}: config.json, metrics.jsonl and checkpoints{' per seed_<s>/' if seeds else ''}")
+    print(f"  wrote {run_dir.path}: config.json, metrics.jsonl and checkpoints{' per seed_<s>/' if seeds else ''}")
     return 0
 
 

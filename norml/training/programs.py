@@ -1,16 +1,21 @@
 """The compiled programs of a training: chunks of meta-iterations, held-out evaluation, init.
 
-Every program takes states with a leading seed axis. Without a mesh it runs on one device (one
-seed as the plain unbatched program, several vmapped). With a mesh (norml.parallel) it is a
-`shard_map` over the (seeds, tasks) axes: each device runs its seeds' iterations on its slice
-of the tasks, the learner averages over the task axis, and the metrics come back whole.
+Every program takes states with a leading runs axis: the seeds of a multi-seed run, or trials
+that differ in their hyperparameters (a TrainState's traced `hyperparams`), or both. Without a
+mesh it runs on one device: `over_runs` maps the program over that axis (one run as the plain,
+unbatched program). With a mesh (norml.parallel) it is a `shard_map` over the (seeds, tasks)
+axes: each device runs its runs' iterations on its slice of the tasks, the learner averages
+over the task axis, and the metrics come back whole.
+
+Every call into the learner that training makes (`structure`, `hyperparameters`, `bind`,
+`init`, `iteration`, and the held-out evaluation through norml.evaluation) is in this module.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +24,9 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from norml import parallel
-from norml.evaluation import EVAL_SEED, heldout_key
+from norml.config import TrainConfig
+from norml.errors import ConfigError
+from norml.evaluation import EVAL_SEED, heldout_evaluation, heldout_key
 from norml.learner import MetaLearner, TrainState
 from norml.parallel import SEEDS, TASKS
 from norml.statistics import per_task_mean_and_ci
@@ -34,18 +41,18 @@ def compiler_options() -> dict | None:
     return COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
 
-def seed_state(state: TrainState, index: int) -> TrainState:
-    """Seed `index` of a state whose leaves have a leading seeds axis."""
+def run_state(state: TrainState, index: int) -> TrainState:
+    """Run `index` of a state whose leaves have a leading runs axis."""
     return tree_map(lambda a: a[index], state)
 
 
-def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple | int = 0) -> Callable:
-    """`fn` mapped over a leading seed axis of its (in_axes-0) arguments and of its outputs.
+def over_runs(fn: Callable, num_runs: int, in_axes: tuple | int = 0) -> Callable:
+    """`fn` mapped over a leading runs axis of its (in_axes-0) arguments and of its outputs.
 
-    One seed runs `fn` itself on the squeezed arguments: XLA compiles a batch of one
-    differently (other rounding), and a one-seed run must give the bits of a plain run.
+    One run runs `fn` itself on the squeezed arguments: XLA compiles a batch of one
+    differently (other rounding), and a one-run training must give the bits of a plain run.
     """
-    if num_seeds > 1:
+    if num_runs > 1:
         return jax.vmap(fn, in_axes=in_axes)
 
     def single(*args):
@@ -56,34 +63,20 @@ def over_seeds(fn: Callable, num_seeds: int, in_axes: tuple | int = 0) -> Callab
     return single
 
 
-def _chunk_loop(step: Callable, chunk: int) -> Callable[[TrainState, int], tuple]:
-    """(state, n) -> (state, metrics[chunk, ...]): `step` n times in a fori_loop, metrics buffered."""
+def shared_learner(configs: Sequence[TrainConfig]) -> MetaLearner:
+    """The learner of configs that train as one program: they may differ in seed and hyperparameters.
 
-    def run(state, n):
-        metric_shapes = jax.eval_shape(step, state)[1]  # traced where `step`'s mesh axes are bound
-        buffers = tree_map(lambda s: jnp.zeros((chunk, *s.shape), s.dtype), metric_shapes)
-
-        def body(i, carry):
-            state, buffers = carry
-            state, metrics = step(state)
-            return state, tree_map(lambda b, m: b.at[i].set(m), buffers, metrics)
-
-        return jax.lax.fori_loop(0, n, body, (state, buffers))
-
-    return run
-
-
-def _seeds_chunk(learner: MetaLearner, num_seeds: int, chunk: int) -> Callable[[TrainState, int], tuple]:
-    """(state[seeds], n) -> (state[seeds], metrics[chunk, seeds]) on one device."""
-    if num_seeds > 1:
-        return _chunk_loop(jax.vmap(learner.iteration), chunk)
-    loop = _chunk_loop(learner.iteration, chunk)
-
-    def run(state, n):
-        state, buffers = loop(seed_state(state, 0), n)
-        return tree_map(lambda x: x[None], state), tree_map(lambda b: b[:, None], buffers)
-
-    return run
+    ConfigError naming the first config that differs in anything else.
+    """
+    learner = MetaLearner.from_config(configs[0])
+    for index, config in enumerate(configs[1:], 1):
+        same_seed = config.replace(seed=configs[0].seed)  # the seed is the state's key, not the program's
+        if MetaLearner.from_config(same_seed).structure() != learner.structure():
+            raise ConfigError(
+                f"config {index} differs from config 0 in more than its seed and hyperparameters: "
+                "runs trained together share one program"
+            )
+    return learner
 
 
 def _sharded(learner: MetaLearner) -> MetaLearner:
@@ -98,65 +91,68 @@ def _shard_map(fn: Callable, mesh: Mesh, in_specs, out_specs) -> Callable:
 def make_chunk_runner(
     learner: MetaLearner, state: TrainState, mesh: Mesh | None = None
 ) -> Callable[[TrainState, int], tuple]:
-    """A jitted (state, n) -> (state, metrics[chunk, seed]) running n <= chunk iterations.
+    """A jitted (state[runs], n) -> (state[runs], metrics[runs, chunk]) running n <= chunk iterations.
 
-    `state` carries a leading seed axis and every iteration is vmapped over it: one run is the
-    one-seed case, several seeds train in one compiled program. One seed loops over the squeezed
-    state, so its program is the plain, unbatched one. With `mesh`, the state is sharded over
-    its seed axis (`norml.parallel.place`) and the metrics come back replicated.
+    The chunk is `learner.iteration` n times in a `fori_loop`, its metrics buffered, mapped over
+    the state's leading runs axis (`over_runs`). With `mesh`, the state is sharded over that
+    axis (`norml.parallel.place`) and the metrics come back replicated.
 
-    Kept per `learner.structure()`: the configs of a sweep's trials, which differ only in
-    hyperparameters (the state's traced `hyperparams` and initial parameters), share one program.
+    Kept per `learner.structure()`: runs that differ only in hyperparameters (the state's
+    traced `hyperparams` and initial parameters) share one program.
     """
     return _chunk_runner(learner.structure(), int(state.iteration.shape[0]), mesh)
 
 
 @functools.lru_cache(maxsize=16)
-def _chunk_runner(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable[[TrainState, int], tuple]:
+def _chunk_runner(learner: MetaLearner, num_runs: int, mesh: Mesh | None) -> Callable[[TrainState, int], tuple]:
     chunk = learner.config.iterations_per_call
+
+    def chunk_loop(learner: MetaLearner, num_runs: int) -> Callable:
+        def run(state, n):
+            metric_shapes = jax.eval_shape(learner.iteration, state)[1]  # traced where the mesh axes are bound
+            buffers = tree_map(lambda s: jnp.zeros((chunk, *s.shape), s.dtype), metric_shapes)
+
+            def body(i, carry):
+                state, buffers = carry
+                state, metrics = learner.iteration(state)
+                return state, tree_map(lambda b, m: b.at[i].set(m), buffers, metrics)
+
+            return jax.lax.fori_loop(0, n, body, (state, buffers))
+
+        return over_runs(run, num_runs, in_axes=(0, None))
+
     if mesh is None:
-        return jax.jit(_seeds_chunk(learner, num_seeds, chunk), compiler_options=compiler_options())
-    local = _seeds_chunk(_sharded(learner), num_seeds // mesh.shape[SEEDS], chunk)
+        return jax.jit(chunk_loop(learner, num_runs), compiler_options=compiler_options())
+    local = chunk_loop(_sharded(learner), num_runs // mesh.shape[SEEDS])
 
     def body(state, n):
         state, buffers = local(state, n)
-        return state, jax.lax.all_gather(buffers, SEEDS, axis=1, tiled=True)
+        return state, jax.lax.all_gather(buffers, SEEDS, axis=0, tiled=True)
 
     return jax.jit(_shard_map(body, mesh, (P(SEEDS), P()), (P(SEEDS), P())), compiler_options=compiler_options())
 
 
-def make_evaluation_program(
-    learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None = None
-) -> Callable[[dict, dict, int], dict[str, jax.Array]]:
-    """A jitted (params[seeds], hyperparams[seeds], iteration) -> {"pre_returns", "post_returns"}:
-    [seeds, tasks, episodes]. `hyperparams` are a TrainState's (the fixed alpha adapts).
-
-    Held-out tasks (`eval_tasks` of them) with the key `heldout_key(EVAL_SEED, iteration)`
-    (norml.evaluation's rule), so every seed and every evaluation of the same iteration sees the
-    same episodes.
-    Kept per `learner.structure()`: configs that differ only in hyperparameters share it.
-    """
-    return _evaluation_program(learner.structure(), num_seeds, mesh)
-
-
 @functools.lru_cache(maxsize=16)
-def _evaluation_program(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable:
-    tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
+def _evaluation_program(learner: MetaLearner, num_runs: int, mesh: Mesh | None) -> Callable:
+    """A jitted (params[runs], hyperparams[runs], iteration) -> {"pre_returns", "post_returns"}:
+    [runs, tasks, episodes], norml.evaluation's held-out evaluation with the key
+    `heldout_key(EVAL_SEED, iteration)` (its rule), so every run and every evaluation of the
+    same iteration sees the same episodes."""
 
-    def program(evaluator: MetaLearner, seeds: int) -> Callable:
+    def program(evaluator: MetaLearner, runs: int) -> Callable:
+        evaluate = heldout_evaluation(evaluator)
+
         def run(params, hyperparams, iteration):
-            key = heldout_key(EVAL_SEED, iteration)
+            def one(p, h):
+                return evaluate(p, heldout_key(EVAL_SEED, iteration), evaluator.bind(h))  # the fixed alpha adapts
 
-            def evaluate(p, h, k):
-                return evaluator.bind(h).evaluate(p, tasks, k)
-
-            return over_seeds(evaluate, seeds, in_axes=(0, 0, None))(params, hyperparams, key)
+            return over_runs(one, runs)(params, hyperparams)
 
         return run
 
     if mesh is None:
-        return jax.jit(program(learner, num_seeds), compiler_options=compiler_options())
-    local = program(_sharded(learner), num_seeds // mesh.shape[SEEDS])
+        return jax.jit(program(learner, num_runs), compiler_options=compiler_options())
+    local = program(_sharded(learner), num_runs // mesh.shape[SEEDS])
 
     def body(params, hyperparams, iteration):
         return jax.lax.all_gather(local(params, hyperparams, iteration), SEEDS, axis=0, tiled=True)
@@ -164,23 +160,22 @@ def _evaluation_program(learner: MetaLearner, num_seeds: int, mesh: Mesh | None)
     return jax.jit(_shard_map(body, mesh, (P(SEEDS), P(SEEDS), P()), P()), compiler_options=compiler_options())
 
 
-def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None = None) -> Callable[..., list[dict]]:
+def make_evaluator(learner: MetaLearner, num_runs: int = 1, mesh: Mesh | None = None) -> Callable[..., list[dict]]:
     """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation.
 
-    `evaluate(state, iteration=None)` takes a state with a leading seed axis; returns one dict
-    per seed (every seed sees the same tasks).
+    `evaluate(state, iteration=None)` takes a state with a leading runs axis; returns one dict
+    per run (every run sees the same tasks). Kept per `learner.structure()`.
     """
-    run = make_evaluation_program(learner, num_seeds, mesh)
+    run = _evaluation_program(learner.structure(), num_runs, mesh)
 
     def evaluate(state: TrainState, iteration: int | None = None) -> list[dict]:
         """`iteration` (the iterations done; default: read from a one-device `state`) seeds the episodes."""
         iteration = int(state.iteration[0]) if iteration is None else iteration
         out = parallel.to_host(run(state.params, state.hyperparams, iteration))
         results = []
-        for i in range(num_seeds):
-            pre, pre_hw = per_task_mean_and_ci(
-                np.asarray(out["pre_returns"][i])
-            )  # [tasks, episodes]: CI over task means
+        for i in range(num_runs):
+            # [tasks, episodes]: CI over task means
+            pre, pre_hw = per_task_mean_and_ci(np.asarray(out["pre_returns"][i]))
             post, post_hw = per_task_mean_and_ci(np.asarray(out["post_returns"][i]))
             results.append(
                 {
@@ -195,16 +190,21 @@ def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None =
     return evaluate
 
 
-def init_states(learner: MetaLearner, seeds: list[int]) -> TrainState:
-    """The initial states of `seeds`, stacked on a leading seed axis (one compile, not ~100 eager ops;
-    one program for configs that differ only in hyperparameters)."""
+def init_states(learner: MetaLearner, seeds: list[int], configs: Sequence[TrainConfig] | None = None) -> TrainState:
+    """The initial states of `seeds`, stacked on a leading runs axis (one compile, not ~100 eager
+    ops; one program for configs that differ only in hyperparameters).
+
+    `configs` (one per seed): each run's hyperparameters; None: `learner`'s for every run.
+    """
     keys = jnp.stack([jax.random.key(s) for s in seeds])
-    return _init_program(learner.structure(), len(seeds))(keys, learner.hyperparameters())
+    learners = [MetaLearner.from_config(c) for c in configs] if configs is not None else [learner] * len(seeds)
+    hyperparams = tree_map(lambda *h: jnp.stack(h), *[each.hyperparameters() for each in learners])
+    return _init_program(learner.structure(), len(seeds))(keys, hyperparams)
 
 
 @functools.lru_cache(maxsize=16)
-def _init_program(learner: MetaLearner, num_seeds: int) -> Callable:
-    return jax.jit(over_seeds(lambda key, h: learner.bind(h).init(key), num_seeds, in_axes=(0, None)))
+def _init_program(learner: MetaLearner, num_runs: int) -> Callable:
+    return jax.jit(over_runs(lambda key, h: learner.bind(h).init(key), num_runs))
 
 
 def clear_programs() -> None:

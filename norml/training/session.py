@@ -1,14 +1,9 @@
-"""A training's hold on its run directories: their locks and the SIGTERM/SIGINT stop request."""
+"""A training's SIGTERM/SIGINT stop request (its run directories are held by norml.run_dir.RunDir)."""
 
 from __future__ import annotations
 
-import contextlib
 import signal
 import threading
-from collections.abc import Iterator
-from pathlib import Path
-
-from norml import run_dir
 
 
 class StopRequest:
@@ -47,19 +42,3 @@ class StopRequest:
 
     def __exit__(self, *exc) -> None:
         self._restore()
-
-
-@contextlib.contextmanager
-def session(outs: list[Path | None], force: bool, resume: bool, lock: bool = True) -> Iterator[StopRequest]:
-    """The run directories' locks and the stop request, held for a training's duration.
-
-    A new run's directory is checked (`run_dir.prepare`) before it is locked. `lock=False`
-    (a process of a multi-process run other than the writer) touches no directory.
-    """
-    with contextlib.ExitStack() as stack:
-        for out in outs:
-            if out is not None and lock:
-                if not resume:
-                    run_dir.prepare(out, force)
-                stack.enter_context(run_dir.locked(out, create=not resume))
-        yield stack.enter_context(StopRequest(active=any(o is not None for o in outs)))

@@ -1,38 +1,42 @@
-"""The training loop: compiled chunks of meta-iterations, metrics and the run directory.
+"""Training: `train`, the one call that meta-trains one run or several in one compiled program.
 
-Iterations run inside one jitted `fori_loop` per chunk (`iterations_per_call`), so the host
-only wakes up to write metrics; the chunk length is a traced value, so a last, shorter chunk
-reuses the same compiled program.
+The runs of a training lie on a leading axis of (hyperparameters, state): the seeds of a
+multi-seed run, or trials that differ in their hyperparameters; one run is that axis with
+length 1. Iterations run inside one jitted `fori_loop` per chunk (`iterations_per_call`), so
+the host only wakes up to write metrics; the chunk length is a traced value, so a last,
+shorter chunk reuses the same compiled program.
 
-While `train`/`train_seeds` write a run directory they hold its lock (`norml.run_dir.locked`)
-and handle SIGTERM and SIGINT: the running chunk finishes, the iteration it reached is
-checkpointed and `Preempted` is raised (see `StopRequest`).
+While `train` writes a run directory it holds it (`norml.run_dir.RunDir.held`: checked,
+locked) and handles SIGTERM and SIGINT: the running chunk finishes, the iteration it reached
+is checkpointed and `Preempted` is raised (see `StopRequest`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import overload
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from norml import parallel, run_dir
+from norml import parallel
 from norml.config import TrainConfig
-from norml.errors import NonFiniteError, Preempted, ProcessLost, ShardingError
+from norml.errors import ConfigError, NonFiniteError, Preempted, ProcessLost, ShardingError
 from norml.learner import MetaLearner, TrainState
-from norml.run_dir import RunDirError, seed_dir
+from norml.run_dir import RunDir, RunDirError, available
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
 from norml.training.profile import make_profiler
-from norml.training.programs import init_states, make_chunk_runner, make_evaluator, seed_state
-from norml.training.session import StopRequest, session
+from norml.training.programs import init_states, make_chunk_runner, make_evaluator, run_state, shared_learner
+from norml.training.session import StopRequest
 
 # checked in this order: the first non-finite quantity of an iteration is the one reported
 _FINITE_CHECKS = (
@@ -67,16 +71,6 @@ class TrainResult:
         return float(np.mean(values)) if values else float("nan")
 
 
-def prepare_run_dir(out_dir: str | Path, force: bool) -> Path:
-    """The directory for a new run (see `norml.run_dir.prepare`)."""
-    return run_dir.prepare(out_dir, force)
-
-
-def write_run_metadata(out: Path, config: TrainConfig) -> None:
-    """DIR/config.json: the resolved config and the versions it ran with (replaced atomically)."""
-    run_dir.write_config(out, config)
-
-
 def _boundaries(config: TrainConfig, done: int) -> int:
     """The end of the next chunk: chunks stop at every evaluation and checkpoint iteration."""
     end = min(done + config.iterations_per_call, config.iterations)
@@ -86,66 +80,16 @@ def _boundaries(config: TrainConfig, done: int) -> int:
     return end
 
 
-def iterate_training(
-    config: TrainConfig, state: TrainState | None = None, mesh: Mesh | None = None
-) -> Iterator[tuple[TrainState, list[list[dict]], float]]:
-    """Yields (state, rows of the chunk per seed, seconds of the chunk) chunk by chunk.
-
-    `state` carries a leading seed axis (one entry per seed); None starts config.seed alone.
-    One program trains all seeds. With `mesh` (norml.parallel.make_mesh) the program runs
-    sharded over its devices, and the yielded state is a whole host copy, in every process.
-    """
-    learner = MetaLearner.from_config(config)
-    if state is None:
-        state = init_states(learner, [config.seed])
-    num_seeds = int(state.iteration.shape[0])
-    if mesh is not None and config.profile_every > 0:
-        raise ShardingError("profile_every times one device's program: profile with --devices 1")
-    runner = make_chunk_runner(learner, state, mesh)
-    evaluate = make_evaluator(learner, num_seeds, mesh) if config.eval_every > 0 else None
-    profile = make_profiler(learner) if config.profile_every > 0 else None
-    done = int(state.iteration[0])
-    if mesh is not None:
-        state = parallel.place(state, mesh, PartitionSpec(parallel.SEEDS))
-    while done < config.iterations:
-        end = _boundaries(config, done)
-        start = time.perf_counter()
-        state, buffers = runner(state, end - done)
-        host = parallel.to_host(buffers)
-        per_iteration = (time.perf_counter() - start) / (end - done)
-        runs = []
-        for seed_index in range(num_seeds):
-            rows = [{k: v[i, seed_index].item() for k, v in host.items()} for i in range(end - done)]
-            for i, row in enumerate(rows):
-                row["iteration"] = done + i + 1
-                row["time_per_iteration"] = per_iteration
-            runs.append(rows)
-        done = end
-        if profile is not None and done % config.profile_every == 0:
-            timing = profile(seed_state(state, 0))
-            for rows in runs:
-                rows[-1].update(timing)
-        if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
-            for rows, result in zip(runs, evaluate(state, done), strict=True):
-                rows[-1].update(result)  # the held-out returns of the parameters after `done` iterations
-        yield (
-            (state if mesh is None else jax.tree_util.tree_map(jnp.asarray, parallel.to_host(state))),
-            runs,
-            (time.perf_counter() - start),
-        )
-
-
 class _RunLog:
-    """One run directory's metrics.jsonl, cumulative counters and checkpoints (or memory only)."""
+    """One run's metrics (in memory and through its RunDir), cumulative counters and checkpoints."""
 
-    def __init__(self, out: Path | None, config: TrainConfig, kept: list[dict], append: bool):
-        self.out, self.config = out, config
+    def __init__(self, run: RunDir | None, index: int, config: TrainConfig, kept: list[dict]):
+        self.run, self.index, self.config = run, index, config
+        self.out = run.dirs[index] if run is not None else None
         self.metrics = list(kept)
         self.env_steps = kept[-1]["env_steps"] if kept else 0
         self.wall_offset = kept[-1]["wall_time"] if kept else 0.0
-        if out is not None and not append:
-            run_dir.start_metrics(out)
-        self.loggers = make_loggers(out, config)
+        self.loggers = make_loggers(self.out if run is not None and run.writer else None, config)
 
     def write(self, rows: list[dict], elapsed: float) -> None:
         written = []
@@ -161,8 +105,8 @@ class _RunLog:
             written.append(ordered)
             for logger in self.loggers:
                 logger.log(ordered)
-        if self.out is not None:
-            run_dir.append_metrics(self.out, written)  # appended and closed (so flushed) once per chunk
+        if self.run is not None:
+            self.run.append_metrics(self.index, written)  # appended and closed (so flushed) once per chunk
 
     saved: int | None = None  # the iteration of the last checkpoint this run wrote
 
@@ -170,8 +114,9 @@ class _RunLog:
         """Checkpoint at checkpoint_every boundaries and the end, or `now` (once per iteration)."""
         done, c = int(state.iteration), self.config
         due = (c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations
-        if self.out is not None and (due or now) and self.saved != done:
-            checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)
+        writes = self.run is not None and self.run.writer
+        if writes and (due or now) and self.saved != done:
+            checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)  # type: ignore[arg-type]
             self.saved = done
 
     def close(self) -> None:
@@ -179,211 +124,239 @@ class _RunLog:
             logger.close()
 
 
-def _open_run(
-    out: Path | None, config: TrainConfig, force: bool, resume: bool, writer: bool = True
-) -> tuple[TrainState | None, list[dict]]:
-    """Prepare a run directory; on resume, its checkpointed state and the metrics rows up to it.
-
-    Not the `writer` (another process of a multi-process run writes): only read.
-    """
-    if not resume:
-        if out is not None and writer:
-            prepare_run_dir(out, force)
-            write_run_metadata(out, config)
-        return None, []
-    if out is None:
-        raise RunDirError("resume needs the run directory")
-    state, _ = checkpoint.load(run_dir.checkpoint_dir(out), config)
-    kept = run_dir.metrics_for_resume(out, int(state.iteration), cut=writer)
-    if writer:
-        write_run_metadata(out, config)  # overrides given on resume are recorded
-    return state, kept
+def _resume_hint(run: RunDir | None) -> Path | None:
+    """The directory to give `norml train --resume` (a multi-seed run's parent: seeds resume together)."""
+    return run.path if run is not None else None
 
 
-def _nonfinite_error(bad: tuple[int, str], iteration: int, out: Path | None, seed: int | None) -> NonFiniteError:
-    good = run_dir.available(out) if out is not None else []
+def _nonfinite_error(
+    bad: tuple[int, str], iteration: int, run: RunDir | None, index: int, num_runs: int
+) -> NonFiniteError:
+    good = available(run.dirs[index]) if run is not None else []
     where = f"; the last good checkpoint is step {good[-1]}" if good else ""
-    resume_dir = out.parent if seed is not None and out is not None else out  # seeds resume together
-    hint = f" (resume with: norml train --resume {resume_dir} --outer-lr SMALLER)" if good else ""
-    which = f" (seed {seed})" if seed is not None else ""
+    hint = f" (resume with: norml train --resume {_resume_hint(run)} --outer-lr SMALLER)" if good else ""
+    which = f" (run {index})" if num_runs > 1 else ""
+    if run is not None and run.seeds is not None:
+        which = f" (seed {run.seeds[index]})"
     return NonFiniteError(
         f"non-finite value in {bad[1]} at iteration {iteration}{which}: training stopped{where}{hint}"
     )
 
 
-def _run(
-    configs: list[TrainConfig],
-    outs: list[Path | None],
-    states,
-    logs: list[_RunLog],
-    several: bool,
-    on_chunk,
-    stop: StopRequest | None = None,
-    mesh: Mesh | None = None,
-):
-    """The loop over compiled chunks; returns (final state, compile seconds, wall seconds).
-
-    `several`: a `train_seeds` run (errors name the seed; `on_chunk` gets every seed's rows).
-    Once `stop` has a signal (in any process of a multi-process run), the loop ends after the
-    chunk: every run checkpoints the iteration reached and `Preempted` is raised (unless that
-    was the last iteration).
-    """
-    start = time.perf_counter()
-    compile_seconds = 0.0
-    state = states
-    try:
-        for chunk_index, (state, runs, seconds) in enumerate(iterate_training(configs[0], states, mesh)):
-            if chunk_index == 0:
-                compile_seconds = seconds  # the first call compiles (and runs one chunk)
-            elapsed = time.perf_counter() - start
-            bads = [_first_nonfinite(rows) for rows in runs]
-            cut = min((b[0] for b in bads if b is not None), default=None)
-            for rows, log in zip(runs, logs, strict=True):
-                log.write(rows if cut is None else rows[:cut], elapsed)  # seeds stay aligned
-            if cut is not None:
-                i, bad = next((i, b) for i, b in enumerate(bads) if b is not None and b[0] == cut)
-                raise _nonfinite_error(bad, runs[i][cut]["iteration"], outs[i], configs[i].seed if several else None)
-            for i, log in enumerate(logs):
-                log.checkpoint(seed_state(state, i))
-            if on_chunk is not None:
-                on_chunk(runs if several else runs[0])
-            done = int(state.iteration[0])
-            stopping = parallel.any_process(stop is not None and stop.signum is not None)  # all stop together
-            if stopping and done < configs[0].iterations:
-                for i, log in enumerate(logs):
-                    log.checkpoint(seed_state(state, i), now=True)
-                resume_dir = outs[0].parent if several and outs[0] is not None else outs[0]  # seeds resume together
-                signum = stop.signum if stop is not None and stop.signum is not None else signal.SIGTERM
-                raise Preempted(int(signum), done, resume_dir)
-    except jax.errors.JaxRuntimeError as exc:
-        if not parallel.multi_process():
-            raise
-        raise _process_lost(exc, outs, several) from exc
-    finally:
-        for log in logs:
-            log.close()
-    return state, compile_seconds, time.perf_counter() - start
-
-
-def _process_lost(exc: Exception, outs: list[Path | None], several: bool) -> ProcessLost:
+def _process_lost(exc: Exception, run: RunDir | None) -> ProcessLost:
     """The error of a multi-process training whose collective failed: a peer is gone."""
-    out = outs[0]
-    good = run_dir.available(out) if out is not None else []
+    good = available(run.dirs[0]) if run is not None else []
     where = f"; the last checkpoint is step {good[-1]}" if good else "; no checkpoint was written yet"
-    resume_dir = out.parent if several and out is not None else out
     first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     return ProcessLost(
         f"process {jax.process_index()} of {jax.process_count()}: a collective failed, so another process of the "
-        f"run has died or become unreachable ({first}){where}; restart every process with --resume {resume_dir}"
+        f"run has died or become unreachable ({first}){where}; restart every process with --resume {_resume_hint(run)}"
     )
 
 
-def _train(
-    configs: list[TrainConfig],
-    outs: list[Path | None],
-    force: bool,
-    resume: bool,
-    on_chunk,
-    several: bool,
-    stop: StopRequest | None = None,
-    mesh: Mesh | None = None,
-) -> list[TrainResult]:
-    """Train the runs `configs` (which differ in their seed only) in one vmapped program.
-
-    Over `mesh` (norml.parallel); with several processes, process 0 alone writes the run
-    directories and calls `on_chunk`.
-    """
-    writer = parallel.is_writer()
-    opened = [_open_run(o, c, force, resume, writer) for o, c in zip(outs, configs, strict=True)]
-    if resume:
-        states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
-    else:
-        states = init_states(MetaLearner.from_config(configs[0]), [c.seed for c in configs])
-    logs = [
-        _RunLog(o if writer else None, c, kept, append=resume)
-        for o, c, (_, kept) in zip(outs, configs, opened, strict=True)
-    ]
-    on_chunk = on_chunk if writer else None
-    state, compile_seconds, wall = _run(configs, outs, states, logs, several, on_chunk, stop, mesh)
+def _chunk_rows(host: dict, done: int, end: int, seconds: float, num_runs: int) -> list[list[dict]]:
+    """Host metric buffers [runs, chunk] -> one list of rows (dicts) per run, iterations done+1..end."""
+    per_iteration = seconds / (end - done)
     return [
-        TrainResult(o, seed_state(state, i), log.metrics, compile_seconds, wall)
-        for i, (o, log) in enumerate(zip(outs, logs, strict=True))
+        [
+            {
+                **{k: v[run, i].item() for k, v in host.items()},
+                "iteration": done + i + 1,
+                "time_per_iteration": per_iteration,
+            }
+            for i in range(end - done)
+        ]
+        for run in range(num_runs)
     ]
 
 
-def _mesh(config: TrainConfig, num_seeds: int, devices: int | None) -> Mesh | None:
+def _train_chunks(
+    learner: MetaLearner,
+    state: TrainState,
+    logs: list[_RunLog],
+    on_chunk: Callable | None,
+    stop: StopRequest,
+    mesh: Mesh | None,
+) -> tuple[TrainState, float, float]:
+    """The loop over compiled chunks of every run in `state` (a leading runs axis, one `_RunLog`
+    each); returns (final state, compile seconds, wall seconds).
+
+    Each chunk's rows are checked (NonFiniteError at the first non-finite iteration, every run
+    cut there), written, checkpointed and passed to `on_chunk` (one list of rows per run). Once
+    `stop` has a signal (in any process of a multi-process run), the loop ends after the chunk:
+    every run checkpoints the iteration reached and `Preempted` is raised (unless that was the
+    last iteration).
+    """
+    config, run = learner.config, logs[0].run
+    if mesh is not None and config.profile_every > 0:
+        raise ShardingError("profile_every times one device's program: profile with --devices 1")
+    num_runs = len(logs)
+    runner = make_chunk_runner(learner, state, mesh)
+    evaluate = make_evaluator(learner, num_runs, mesh) if config.eval_every > 0 else None
+    profile = make_profiler(learner) if config.profile_every > 0 else None
+    done = first = int(state.iteration[0])
+    if mesh is not None:
+        state = parallel.place(state, mesh, PartitionSpec(parallel.SEEDS))
+    start = time.perf_counter()
+    compile_seconds = 0.0
+    while done < config.iterations:
+        end = _boundaries(config, done)
+        chunk_start = time.perf_counter()
+        state, buffers = runner(state, end - done)
+        host = parallel.to_host(buffers)  # waits for the chunk
+        runs = _chunk_rows(host, done, end, time.perf_counter() - chunk_start, num_runs)
+        first_chunk, done = done == first, end
+        if profile is not None and done % config.profile_every == 0:
+            timing = profile(run_state(state, 0))
+            for rows in runs:
+                rows[-1].update(timing)
+        if evaluate is not None and (done % config.eval_every == 0 or done == config.iterations):
+            for rows, result in zip(runs, evaluate(state, done), strict=True):
+                rows[-1].update(result)  # the held-out returns of the parameters after `done` iterations
+        host_state = state if mesh is None else jax.tree_util.tree_map(jnp.asarray, parallel.to_host(state))
+        if first_chunk:
+            compile_seconds = time.perf_counter() - chunk_start  # the first call compiles (and runs one chunk)
+        elapsed = time.perf_counter() - start
+        bads = [_first_nonfinite(rows) for rows in runs]
+        cut = min((b[0] for b in bads if b is not None), default=None)
+        for rows, log in zip(runs, logs, strict=True):
+            log.write(rows if cut is None else rows[:cut], elapsed)  # runs stay aligned
+        if cut is not None:
+            i, bad = next((i, b) for i, b in enumerate(bads) if b is not None and b[0] == cut)
+            raise _nonfinite_error(bad, runs[i][cut]["iteration"], run, i, num_runs)
+        for i, log in enumerate(logs):
+            log.checkpoint(run_state(host_state, i))
+        if on_chunk is not None:
+            on_chunk(runs)
+        stopping = parallel.any_process(stop.signum is not None)  # all stop together
+        if stopping and done < config.iterations:
+            for i, log in enumerate(logs):
+                log.checkpoint(run_state(host_state, i), now=True)
+            raise Preempted(int(stop.signum or signal.SIGTERM), done, _resume_hint(run))
+    state = state if mesh is None else jax.tree_util.tree_map(jnp.asarray, parallel.to_host(state))
+    return state, compile_seconds, time.perf_counter() - start
+
+
+def _mesh(config: TrainConfig, num_runs: int, devices: int | None) -> Mesh | None:
     """The device mesh of a training, checked before any run directory is touched."""
     eval_tasks = config.eval_tasks if config.eval_every > 0 else 0
-    return parallel.make_mesh(num_seeds, config.num_tasks, eval_tasks, devices)
+    return parallel.make_mesh(num_runs, config.num_tasks, eval_tasks, devices)
+
+
+def _initial_states(learner: MetaLearner, configs: list[TrainConfig], run: RunDir | None):
+    """(states[runs], kept metrics rows per run): a resumed run's checkpoints and rows up to them,
+    or fresh states (and no rows) from each config's seed and hyperparameters."""
+    if run is None or not run.resume:
+        if run is not None:
+            run.start(configs)
+        return init_states(learner, [c.seed for c in configs], configs), [[] for _ in configs]
+    states, kept = [], []
+    for index, config in enumerate(configs):
+        state, _ = checkpoint.load(run.checkpoint_to_resume(index), config)
+        states.append(state)
+        kept.append(run.resumed_metrics(index, config, int(state.iteration)))
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states), kept
+
+
+def _run_dir_of(
+    run: RunDir | str | Path | None, configs: list[TrainConfig], several: bool, force: bool, resume: bool
+) -> RunDir | None:
+    if isinstance(run, RunDir):
+        if force or resume:
+            raise RunDirError("force and resume are the RunDir's own: pass them to RunDir, not to train")
+        made = run
+    elif run is None:
+        if resume:
+            raise RunDirError("resume needs the run directory")
+        return None
+    else:
+        made = RunDir(run, [c.seed for c in configs] if several else None, force=force, resume=resume)
+    if len(made.dirs) != len(configs):
+        raise RunDirError(f"{len(configs)} configs for the {len(made.dirs)} run directories of {str(made.path)!r}")
+    if made.seeds is not None and made.seeds != [c.seed for c in configs]:
+        raise RunDirError(f"the seeds of {str(made.path)!r} are {made.seeds}, the configs' {[c.seed for c in configs]}")
+    return made
+
+
+@overload
+def train(
+    configs: TrainConfig,
+    run: RunDir | str | Path | None = None,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    on_chunk: Callable | None = None,
+    devices: int | None = None,
+) -> TrainResult: ...
+
+
+@overload
+def train(
+    configs: Sequence[TrainConfig],
+    run: RunDir | str | Path | None = None,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    on_chunk: Callable | None = None,
+    devices: int | None = None,
+) -> list[TrainResult]: ...
 
 
 def train(
-    config: TrainConfig,
-    out_dir: str | Path | None = None,
-    force: bool = False,
-    on_chunk: Callable[[list[dict]], None] | None = None,
-    resume: bool = False,
-    devices: int | None = None,
-) -> TrainResult:
-    """Train `config`; with `out_dir`, write config.json, metrics.jsonl and checkpoints there.
-
-    With `resume`, continue the run in `out_dir` from its latest checkpoint: metrics rows after
-    the checkpoint are dropped and redone, so the result equals an uninterrupted run's. The
-    one-seed case of `train_seeds`, with the run directory `out_dir` itself.
-
-    With `out_dir`, the directory is locked for the training (RunDirError if another training
-    holds it), and SIGTERM or SIGINT stop it after the running chunk with a checkpoint of the
-    iteration reached: `Preempted` (from norml.errors) is raised, and a resume goes on exactly.
-
-    `devices`: how many of `jax.devices()` to shard the tasks over (None: all; see
-    norml.parallel); results equal one device's to float32 rounding.
-    """
-    out = Path(out_dir) if out_dir is not None else None
-    mesh = _mesh(config, 1, devices)
-    with session([out], force, resume, lock=parallel.is_writer()) as stop:
-        return _train([config], [out], force, resume, on_chunk, several=False, stop=stop, mesh=mesh)[0]
-
-
-def train_seeds(
-    config: TrainConfig,
-    seeds: list[int],
-    out_dir: str | Path | None = None,
-    force: bool = False,
-    on_chunk: Callable[[list[list[dict]]], None] | None = None,
-    resume: bool = False,
-    devices: int | None = None,
-) -> list[TrainResult]:
-    """Train `config` for every seed in one compiled program (the iteration vmapped over seeds).
-
-    Each seed is an ordinary run directory `out_dir/seed_<s>/` (config.json with that seed,
-    metrics.jsonl, checkpoints), so every other command reads it as a single run. Seeds resume
-    together, from their latest common checkpoint iteration. Locks and signals as in `train`
-    (every seed directory locked; on SIGTERM or SIGINT every seed checkpoints the same iteration).
-    """
-    if len(set(seeds)) != len(seeds) or not seeds:
-        raise RunDirError(f"seeds must be distinct and at least one, got {seeds}")
-    configs = [config.replace(seed=s) for s in seeds]
-    outs = [seed_dir(out_dir, s) if out_dir is not None else None for s in seeds]
-    if resume and out_dir is None:
-        raise RunDirError(f"no checkpoint iteration common to all seeds under {str(out_dir)!r}")
-    writer, mesh = parallel.is_writer(), _mesh(config, len(seeds), devices)
-    with session(outs, force, resume, lock=writer) as stop:
-        if resume and writer:  # every seed points at their common step, so each resumes from the same iteration
-            run_dir.align_seeds(out_dir, seeds)  # type: ignore[arg-type]
-        parallel.barrier("norml-seeds-aligned")  # the other processes read the aligned checkpoints
-        return _train(configs, outs, force, resume, on_chunk, several=True, stop=stop, mesh=mesh)
-
-
-def train_runs(
-    config: TrainConfig,
-    out_dir: str | Path | None = None,
-    seeds: list[int] | None = None,
+    configs: TrainConfig | Sequence[TrainConfig],
+    run: RunDir | str | Path | None = None,
+    *,
     force: bool = False,
     resume: bool = False,
     on_chunk: Callable | None = None,
     devices: int | None = None,
 ) -> TrainResult | list[TrainResult]:
-    """`train` for one run, or `train_seeds` (one result per seed) when `seeds` is given."""
-    if seeds is None:
-        return train(config, out_dir, force=force, on_chunk=on_chunk, resume=resume, devices=devices)
-    return train_seeds(config, list(seeds), out_dir, force=force, on_chunk=on_chunk, resume=resume, devices=devices)
+    """Train `configs` in one compiled program; the TrainResult of a config, a list for a list.
+
+    A list of configs is a leading runs axis of the program: its configs may differ in seed and
+    hyperparameters only (ConfigError otherwise). `run`: a RunDir, or a path (DIR itself for one
+    config, DIR/seed_<s>/ per config of a list, with `force` and `resume` as RunDir takes them),
+    or None to keep everything in memory. Each run directory gets config.json, metrics.jsonl and
+    checkpoints. A resumed run continues from its latest checkpoint (seeds from their newest
+    common one): metrics rows after it are dropped and redone, so the result equals an
+    uninterrupted run's.
+
+    With a run directory, it is locked for the training (RunDirError if another training holds
+    it), and SIGTERM or SIGINT stop it after the running chunk with a checkpoint of the
+    iteration reached: `Preempted` (from norml.errors) is raised, and a resume goes on exactly.
+
+    `on_chunk(rows)`: after every compiled chunk, that chunk's metric rows (with a list of
+    configs: one list of rows per config). `devices`: how many of `jax.devices()` to shard over
+    (None: all; see norml.parallel); results equal one device's to float32 rounding. With
+    several processes, process 0 alone writes the run directory and calls `on_chunk`.
+    """
+    several = not isinstance(configs, TrainConfig)
+    config_list: list[TrainConfig] = [configs] if isinstance(configs, TrainConfig) else list(configs)
+    if not config_list:
+        raise ConfigError("train needs at least one config")
+    learner = shared_learner(config_list)
+    run_dir = _run_dir_of(run, config_list, several, force, resume)
+    mesh = _mesh(config_list[0], len(config_list), devices)
+    writer = parallel.is_writer()
+    held = run_dir.held(writer) if run_dir is not None else contextlib.nullcontext()
+    with held, StopRequest(active=run_dir is not None) as stop:
+        if run_dir is not None and run_dir.resume and run_dir.seeds is not None:
+            parallel.barrier("norml-seeds-aligned")  # the other processes read the aligned checkpoints
+        states, kept = _initial_states(learner, config_list, run_dir)
+        logs = [_RunLog(run_dir, i, c, rows) for i, (c, rows) in enumerate(zip(config_list, kept, strict=True))]
+        report = None
+        if on_chunk is not None and writer:
+            report = on_chunk if several else (lambda runs: on_chunk(runs[0]))
+        try:
+            state, compile_seconds, wall = _train_chunks(learner, states, logs, report, stop, mesh)
+        except jax.errors.JaxRuntimeError as exc:
+            if not parallel.multi_process():
+                raise
+            raise _process_lost(exc, run_dir) from exc
+        finally:
+            for log in logs:
+                log.close()
+    results = [
+        TrainResult(log.out, run_state(state, i), log.metrics, compile_seconds, wall) for i, log in enumerate(logs)
+    ]
+    return results if several else results[0]

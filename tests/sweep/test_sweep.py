@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from norml.cli import main
+from norml.errors import NonFiniteError
 
 try:
     import optuna
@@ -138,7 +139,7 @@ def test_failed_and_nonfinite_trials_do_not_stop_the_sweep(tmp_path, monkeypatch
     def fake_train(config, out_dir, **kwargs):
         outcome = next(outcomes)
         if outcome == "diverge":
-            raise train_module.NonFiniteError("non-finite value in the outer loss at iteration 1")
+            raise NonFiniteError("non-finite value in the outer loss at iteration 1")
         return train_module.TrainResult(out_dir, None, metrics=[{"iteration": 1, "eval_post_return": outcome}])
 
     monkeypatch.setattr(train_module, "train", fake_train)
@@ -160,7 +161,7 @@ def test_no_complete_trial_is_exit_1(tmp_path, monkeypatch, capsys):
     train_module = importlib.import_module("norml.training.train")
 
     def fake_train(config, out_dir, **kwargs):
-        raise train_module.NonFiniteError("non-finite value in the meta-gradient at iteration 1")
+        raise NonFiniteError("non-finite value in the meta-gradient at iteration 1")
 
     monkeypatch.setattr(train_module, "train", fake_train)
     out = tmp_path / "s"

@@ -20,7 +20,6 @@ from norml.errors import Preempted
 from norml.run_dir import RunDirError
 from norml.training import checkpoint, train
 from norml.training.loggers import is_timing_key
-from norml.training.train import train_seeds
 
 # chunks end at 3, 6, 9, 10, 13, 16, 19, 20 (iterations_per_call 3, a checkpoint every 10)
 SMALL = dict(iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=10, eval_every=0, iterations_per_call=3)
@@ -92,14 +91,15 @@ def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterr
 def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(tmp_path, small_config, sigint_handler):
     sigint_handler(signal.default_int_handler)
     config = small_config(SMALL, iterations=10)
-    whole = train_seeds(config, [0, 1], tmp_path / "whole")
+    configs = [config.replace(seed=s) for s in (0, 1)]
+    whole = train(configs, tmp_path / "whole")
     out = tmp_path / "run"
     with pytest.raises(Preempted) as caught:
-        train_seeds(config, [0, 1], out, on_chunk=_signal_after(3, signal.SIGINT))
+        train(configs, out, on_chunk=_signal_after(3, signal.SIGINT))
     assert (caught.value.iteration, caught.value.out_dir, caught.value.exit_code) == (3, out, 130)
     for seed in (0, 1):
         assert run_dir.available(out / f"seed_{seed}") == [3]
-    resumed = train_seeds(config, [0, 1], out, resume=True)
+    resumed = train(configs, out, resume=True)
     for seed, a, b in zip((0, 1), resumed, whole, strict=True):
         assert _rows(out / f"seed_{seed}") == _rows(tmp_path / "whole" / f"seed_{seed}")
         _assert_same_params(a.state.params, b.state.params)
