@@ -185,3 +185,46 @@ def test_a_filesystem_without_flock_trains_unlocked_with_a_warning(tmp_path, mon
     warning = pytest.warns(RuntimeWarning, match="cannot lock run directory .*no locks available")
     with warning, run_dir.locked(tmp_path / "run") as path:
         assert path.is_dir()
+
+
+# ---------------------------------------------------------------------------------- RunDir
+def test_a_run_dir_checks_locks_and_starts_a_new_run_once(tmp_path, monkeypatch):
+    prepared = []
+    real_prepare = run_dir.prepare
+    monkeypatch.setattr(run_dir, "prepare", lambda path, force: prepared.append(path) or real_prepare(path, force))
+    run = run_dir.RunDir(tmp_path / "run", [0, 1])
+    assert run.dirs == [tmp_path / "run" / "seed_0", tmp_path / "run" / "seed_1"]
+    with run.held():
+        assert prepared == run.dirs  # each seed directory checked once
+        for path in run.dirs:
+            with pytest.raises(RunDirError, match="in use by another training"), run_dir.locked(path):
+                pass
+        run.start([TrainConfig(seed=0), TrainConfig(seed=1)])
+        run.append_metrics(1, _rows(2))
+    assert [run_dir.read_config(p).seed for p in run.dirs] == [0, 1]
+    assert run_dir.read_metrics(run.dirs[0]) == [] and run_dir.read_metrics(run.dirs[1]) == _rows(2)
+    refused = pytest.raises(RunDirError, match="already holds a run; choose another --out or pass --force")
+    with refused, run_dir.RunDir(tmp_path / "run", [0, 1]).held():
+        pass
+    with run_dir.RunDir(tmp_path / "run", [0, 1], force=True).held():
+        pass
+
+
+def test_a_reading_process_touches_nothing(tmp_path):
+    run = run_dir.RunDir(tmp_path / "run")
+    with run.held(writer=False):
+        run.start([TrainConfig()])
+        run.append_metrics(0, _rows(1))
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_existing_multi_seed_run_resumes_its_seeds_from_their_common_checkpoint(tmp_path):
+    for s, steps in ((0, (5, 10)), (1, (5,))):
+        for i in steps:
+            _fake_checkpoint(run_dir.seed_dir(tmp_path, s), i)
+    run = run_dir.RunDir.existing(tmp_path)
+    assert run.resume and run.seeds == [0, 1]
+    with run.held():
+        assert [run.checkpoint_to_resume(i).name for i in (0, 1)] == ["step_000005", "step_000005"]
+    with pytest.raises(RunDirError, match="is a new run: there is nothing to resume"):
+        run_dir.RunDir(tmp_path / "new").checkpoint_to_resume(0)
