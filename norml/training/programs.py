@@ -7,8 +7,9 @@ unbatched program). With a mesh (norml.parallel) it is a `shard_map` over the (s
 axes: each device runs its runs' iterations on its slice of the tasks, the learner averages
 over the task axis, and the metrics come back whole.
 
-Every call into the learner that training makes (`structure`, `hyperparameters`, `bind`,
-`init`, `iteration`, and the held-out evaluation through norml.evaluation) is in this module.
+The training loop's calls into the learner (`structure`, `hyperparameters`, `bind`, `init`,
+`iteration`, and the held-out evaluation through norml.evaluation) are all in this module;
+checkpoint.py (restoring a state) and profile.py (timing the phases) make their own.
 """
 
 from __future__ import annotations
