@@ -1,7 +1,6 @@
 import atexit
 import os
 import shutil
-import sys
 import tempfile
 
 import pytest
@@ -13,10 +12,10 @@ _SESSION_CACHE_OWNER = "NORML_TEST_SESSION_CACHE"
 # Tests run on the CPU with XLA's default single-device setup, whatever the machine has.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # They compile into a persistent cache of this test session's own, never the user's: a program
-# that many tests build (each test compiles afresh, see _fresh_programs) or that many `norml`
-# subprocesses build compiles once and loads after. JAX reads JAX_COMPILATION_CACHE_DIR in this
-# process and every subprocess, the `norml` command NORML_CACHE_DIR. NORML_COMPILATION_CACHE=off
-# compiles everything afresh.
+# that many `norml` subprocesses (or many xdist workers) build compiles once and loads after;
+# within one process, training keeps its programs across tests (see fresh_programs). JAX reads
+# JAX_COMPILATION_CACHE_DIR in this process and every subprocess, the `norml` command
+# NORML_CACHE_DIR. NORML_COMPILATION_CACHE=off compiles everything afresh.
 # Under pytest-xdist (`-n auto`) the controller makes the directory and its workers, which inherit
 # its environment, share it.
 os.environ.setdefault(compilation_cache.SWITCH, "on")
@@ -51,15 +50,20 @@ def small_config():
     return make
 
 
-@pytest.fixture(autouse=True)
-def _fresh_programs():
-    """Each test compiles its own programs: training keeps them per learner structure within a
-    process, and a test that monkeypatches traced code (a poisoned iteration) must not leave its
-    programs to the next."""
+@pytest.fixture
+def fresh_programs():
+    """The compiled programs kept per learner structure, forgotten before and after the test.
+
+    Tests share those programs across the session (most train the same few small structures).
+    A test that patches traced code (a poisoned iteration) or counts compilations takes this
+    fixture: a program traced before its patch would hide the patch, and one traced under it
+    must not reach the next test.
+    """
+    from norml.training import programs  # imported on use: conftest itself imports no JAX
+
+    programs.clear_programs()
     yield
-    programs = sys.modules.get("norml.training.programs")  # conftest itself imports no JAX
-    if programs is not None:
-        programs.clear_programs()
+    programs.clear_programs()
 
 
 @pytest.fixture(scope="session")

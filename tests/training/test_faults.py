@@ -21,22 +21,41 @@ from norml.presets import resolve_config
 from norml.training import checkpoint, programs, train
 
 
-@pytest.fixture
-def poison_at_iteration_13(monkeypatch):
-    """The outer loss and the parameters turn NaN in iteration 13 (as a diverging run would)."""
+def poison(iteration: int):
+    """MetaLearner.iteration with the outer loss and the parameters' finiteness turned NaN in `iteration`."""
     real = MetaLearner.iteration
 
     def poisoned(self, state):
         new_state, metrics = real(self, state)
-        hit = state.iteration + 1 == 13
+        hit = state.iteration + 1 == iteration
         metrics = {**metrics, "outer_loss": jnp.where(hit, jnp.nan, metrics["outer_loss"])}
         metrics["parameters_finite"] = metrics["parameters_finite"] & ~hit
         return new_state, metrics
 
-    monkeypatch.setattr(MetaLearner, "iteration", poisoned)
+    return poisoned
+
+
+@pytest.fixture
+def poison_at_iteration_13(monkeypatch, fresh_programs):
+    """The outer loss and the parameters turn NaN in iteration 13 (as a diverging run would); the
+    programs are compiled afresh, so that the poisoned iteration is the one traced."""
+    monkeypatch.setattr(MetaLearner, "iteration", poison(13))
 
 
 SMALL = dict(iterations=20, num_tasks=2, rollouts_per_task=3, checkpoint_every=5, eval_every=0, iterations_per_call=4)
+
+
+def test_a_patch_of_traced_code_needs_fresh_programs(monkeypatch, fresh_programs, small_config):
+    """Why the poisoning tests take fresh_programs: a program compiled before a patch is kept per
+    learner structure and goes on running the unpatched code (shown on the initial-state program,
+    the cheapest of those kept; the chunk and evaluation programs are kept alike)."""
+    learner = MetaLearner.from_config(small_config(num_tasks=2, rollouts_per_task=2))
+    assert programs.init_states(learner, [0]).iteration.tolist() == [0]
+    real = MetaLearner.init
+    monkeypatch.setattr(MetaLearner, "init", lambda self, key: real(self, key)._replace(iteration=jnp.int32(7)))
+    assert programs.init_states(learner, [0]).iteration.tolist() == [0]  # the kept program
+    programs.clear_programs()
+    assert programs.init_states(learner, [0]).iteration.tolist() == [7]
 
 
 def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13, small_config):
@@ -210,7 +229,7 @@ def _rss_mb():
 
 
 @pytest.mark.slow
-def test_long_run_has_flat_memory_and_compiles_only_at_the_start():
+def test_long_run_has_flat_memory_and_compiles_only_at_the_start(fresh_programs):
     compiles = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda event, duration, **kw: compiles.append(event) if "backend_compile" in event else None
