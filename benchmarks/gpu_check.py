@@ -3,6 +3,7 @@
     benchmarks/gpu_check.sh --out gpu_check.json         # venv, jax with CUDA, norml[mjx], then this
     python benchmarks/gpu_check.py --out gpu_check.json  # in a venv that has them
     python benchmarks/gpu_check.py --dry --out dry.json  # the same stages on the CPU at tiny sizes
+                                                         # (stages 2 and 3 on the half cheetah alone)
 
 Stages, in order, each within its share of --budget (benchmarks/README.md has the details):
 
@@ -69,6 +70,8 @@ VERSIONED_PACKAGES = (
 class Sizes:
     """How big each stage's measurements are: the GPU sizes, or --dry's tiny CPU ones."""
 
+    robots: tuple[str, ...]  # the robots of stages 2 and 3 (keys of ROBOT_FAMILIES)
+    simulation_optimization_level: int | None  # XLA's CPU backend level of their programs; None: norml's
     agreement_envs: int
     agreement_steps: int
     throughput_steps: int
@@ -82,6 +85,8 @@ class Sizes:
 
 
 GPU_SIZES = Sizes(
+    robots=tuple(ROBOT_FAMILIES),
+    simulation_optimization_level=None,
     agreement_envs=4,
     agreement_steps=10,
     throughput_steps=200,
@@ -94,9 +99,15 @@ GPU_SIZES = Sizes(
     cheetah_backend="mjx",
     stage_minimum_s=20.0,
 )
-# One simulation program per robot and backend serves stages 2 and 3 (4 envs, 10 steps each), and
-# the cheetah trains on mujoco-batch: an MJX training program takes minutes to compile on 2 CPU cores.
+# One simulation program per robot and backend serves stages 2 and 3 (4 envs, 10 steps each), on
+# the half cheetah alone (MJX's hopper takes twice its minutes to compile on 2 CPU cores, and the
+# env tests compare the hopper's backends), and the cheetah trains on mujoco-batch: an MJX
+# training program takes minutes to compile on 2 CPU cores.
 DRY_SIZES = Sizes(
+    robots=("halfcheetah",),
+    # LLVM's -O0 halves the MJX compile on the CPU (~70 s against ~150 s, measured on 2 busy
+    # cores); the 10 steps then run in 2 s instead of 1
+    simulation_optimization_level=0,
     agreement_envs=4,
     agreement_steps=10,
     throughput_steps=10,
@@ -163,12 +174,13 @@ def make_robot(name: str, sim_backend: str):
 
 
 @functools.cache
-def simulation_program(robot) -> Callable:
+def simulation_program(robot, optimization_level: int | None = None) -> Callable:
     """The jitted (keys (n,), actions (steps, n, nu)) -> (initial sims, sims after each step) of `robot`.
 
     n episodes reset from `keys`, then all stepped by the same actions. `done` is cleared after
     every step so that every backend simulates every episode every step (mujoco-batch would stop
     a terminated one). One program per robot (robots hash by spec and backend), shared by stages.
+    `optimization_level` sets XLA's CPU backend optimization level (None: norml's compiler options).
     """
     import jax
     import jax.numpy as jnp
@@ -185,7 +197,10 @@ def simulation_program(robot) -> Callable:
 
         return state.sim, jax.lax.scan(step, state, actions)[1]
 
-    return jax.jit(run, compiler_options=compiler_options())
+    options = (
+        compiler_options() if optimization_level is None else {"xla_backend_optimization_level": optimization_level}
+    )
+    return jax.jit(run, compiler_options=options)
 
 
 def joint_state(robot, sims):
@@ -206,9 +221,16 @@ def simulation_inputs(robot, num_envs: int, steps: int, seed: int = 0):
     return keys, jax.random.uniform(jax.random.key(seed + 1), shape, minval=-1.2, maxval=1.2)
 
 
-def backend_agreement(robot_name: str, num_envs: int, steps: int, tolerance: float, seed: int = 0) -> dict[str, Any]:
+def backend_agreement(
+    robot_name: str,
+    num_envs: int,
+    steps: int,
+    tolerance: float,
+    seed: int = 0,
+    optimization_level: int | None = None,
+) -> dict[str, Any]:
     """MJX against mujoco-batch on `robot_name`: `num_envs` episodes from the same reset keys, `steps`
-    env steps of the same actions.
+    env steps of the same actions (`simulation_program`s of `optimization_level`).
 
     Returns the largest |MJX - mujoco-batch| of the initial state, of qpos and of qvel (over
     episodes and coordinates, overall and per step), and `passed`: both maxima within `tolerance`.
@@ -219,7 +241,8 @@ def backend_agreement(robot_name: str, num_envs: int, steps: int, tolerance: flo
     trajectories = {}
     for backend in ("mujoco-batch", "mjx"):
         robot = make_robot(robot_name, backend)
-        initial, after = jax.device_get(simulation_program(robot)(*simulation_inputs(robot, num_envs, steps, seed)))
+        program = simulation_program(robot, optimization_level)
+        initial, after = jax.device_get(program(*simulation_inputs(robot, num_envs, steps, seed)))
         trajectories[backend] = joint_state(robot, initial), joint_state(robot, after)
     (initial_ref, (qpos_ref, qvel_ref)), (initial_mjx, (qpos_mjx, qvel_mjx)) = trajectories.values()
     qpos_diff = np.abs(qpos_mjx - qpos_ref).max(axis=(1, 2))  # per step
@@ -268,14 +291,22 @@ def training_batch(env: str) -> tuple[int, int]:
 
 
 def simulation_throughput(
-    robot_name: str, sim_backend: str, num_envs: int, steps: int, repeats: int, seed: int = 0
+    robot_name: str,
+    sim_backend: str,
+    num_envs: int,
+    steps: int,
+    repeats: int,
+    seed: int = 0,
+    optimization_level: int | None = None,
 ) -> dict[str, Any]:
-    """Env-steps/s of `num_envs` episodes of `robot_name` on `sim_backend`, `steps` env steps a call.
+    """Env-steps/s of `num_envs` episodes of `robot_name` on `sim_backend`, `steps` env steps a call
+    (its `simulation_program` of `optimization_level`).
 
     Returns the `time_program` seconds and env_steps_per_s (num_envs * steps over the steady state).
     """
     robot = make_robot(robot_name, sim_backend)
-    timing = time_program(simulation_program(robot), simulation_inputs(robot, num_envs, steps, seed), repeats)
+    program = simulation_program(robot, optimization_level)
+    timing = time_program(program, simulation_inputs(robot, num_envs, steps, seed), repeats)
     return {
         "robot": robot_name,
         "sim_backend": sim_backend,
@@ -453,10 +484,16 @@ def run_device(stage: StageRun) -> dict[str, Any]:
 
 def run_agreement(stage: StageRun) -> None:
     sizes = stage.sizes
-    for robot in ROBOT_FAMILIES:
+    for robot in sizes.robots:
 
         def measurement(robot=robot):
-            result = backend_agreement(robot, sizes.agreement_envs, sizes.agreement_steps, stage.args.tolerance)
+            result = backend_agreement(
+                robot,
+                sizes.agreement_envs,
+                sizes.agreement_steps,
+                stage.args.tolerance,
+                optimization_level=sizes.simulation_optimization_level,
+            )
             if not result["passed"]:
                 result["status"] = "failed"
                 result["error"] = (
@@ -472,12 +509,17 @@ def run_agreement(stage: StageRun) -> None:
 def run_throughput(stage: StageRun) -> None:
     sizes = stage.sizes
     for backend in ("mjx", "mujoco-batch"):  # MJX first: the number this check is for
-        for robot, family in ROBOT_FAMILIES.items():
+        for robot in sizes.robots:
 
-            def measurement(robot=robot, family=family, backend=backend):
-                tasks, rollouts = sizes.throughput_batch or training_batch(family)
+            def measurement(robot=robot, backend=backend):
+                tasks, rollouts = sizes.throughput_batch or training_batch(ROBOT_FAMILIES[robot])
                 return simulation_throughput(
-                    robot, backend, tasks * rollouts, sizes.throughput_steps, sizes.throughput_repeats
+                    robot,
+                    backend,
+                    tasks * rollouts,
+                    sizes.throughput_steps,
+                    sizes.throughput_repeats,
+                    optimization_level=sizes.simulation_optimization_level,
                 )
 
             stage.measure(f"{robot}/{backend}", measurement)

@@ -9,7 +9,8 @@
 # --skip-install), GPU_CHECK_JAX_EXTRA (default cuda12; cuda13 needs an NVIDIA driver >= 580),
 # GPU_CHECK_WHEELS (a folder of wheels: install from it alone, without a package index),
 # GPU_CHECK_TOTAL_S (default 480: the whole script's seconds; without --budget, gpu_check.py gets
-# what the install left, at most its default 420), PYTHON (default python3). It runs in the
+# what the install left, at most its default 420), GPU_CHECK_GRACE_S (default 20: the seconds
+# between the check's budget and its hard stop), PYTHON (default python3). It runs in the
 # repository's root: relative paths (--out, the venv, the wheels) are relative to it.
 set -euo pipefail
 started=$SECONDS
@@ -18,7 +19,7 @@ cd "$(dirname "$0")/.."
 venv=${GPU_CHECK_VENV:-.venv-gpu}
 total=${GPU_CHECK_TOTAL_S:-480}
 skip_install=${GPU_CHECK_SKIP_INSTALL:-0}
-grace=20 # seconds between the check's budget and its hard stop (SIGTERM, then SIGKILL 5 s later)
+grace=${GPU_CHECK_GRACE_S:-20} # seconds between the check's budget and its hard stop (SIGTERM, then SIGKILL 5 s later)
 
 args=()
 budget=""

@@ -61,7 +61,7 @@ def check_every_stage_ok(report, out: Path) -> None:
 
 def check_mjx_agrees_with_mujoco_batch(report) -> None:
     results = stages(report)["agreement"]["results"]
-    assert set(results) == {"halfcheetah", "hopper"}
+    assert set(results) == set(report["sizes"]["robots"]) == {"halfcheetah"}
     for robot, result in results.items():
         assert result["passed"] is True, result
         assert result["initial_state_max_abs_diff"] == 0.0  # both backends start from the same states
@@ -73,12 +73,7 @@ def check_mjx_agrees_with_mujoco_batch(report) -> None:
 
 def check_timings_positive_and_finite(report) -> None:
     by_name = stages(report)
-    assert set(by_name["throughput"]["results"]) == {
-        "halfcheetah/mjx",
-        "hopper/mjx",
-        "halfcheetah/mujoco-batch",
-        "hopper/mujoco-batch",
-    }
+    assert set(by_name["throughput"]["results"]) == {"halfcheetah/mjx", "halfcheetah/mujoco-batch"}
     assert set(by_name["meta_iteration"]["results"]) == {"halfcheetah-motor", "point-shaped", "cartpole-sensor"}
     assert by_name["seeds"]["results"]["halfcheetah-motor"]["seeds"] == 5
     for name in ("throughput", "meta_iteration", "seeds"):
@@ -90,8 +85,8 @@ def check_timings_positive_and_finite(report) -> None:
         assert {"compile_s", "first_call_s", "s_per_iteration", "env_steps_per_s"} <= set(result)
 
 
-# One test for the whole dry run, so that pytest-xdist runs it once (about 1.5-3 minutes on 2
-# busy cores, most of it compiling two MJX and five training programs).
+# One test for the whole dry run, so that pytest-xdist runs it once (most of it compiling one MJX
+# and five training programs).
 @pytest.mark.slow
 def test_dry_run_reports_every_stage_ok(gpu_check, tmp_path):
     out = tmp_path / "dry.json"
@@ -101,6 +96,11 @@ def test_dry_run_reports_every_stage_ok(gpu_check, tmp_path):
     check_every_stage_ok(report, out)
     check_mjx_agrees_with_mujoco_batch(report)
     check_timings_positive_and_finite(report)
+
+
+def test_the_gpu_sizes_keep_both_robots_that_the_dry_run_cuts_to_one(gpu_check):
+    assert gpu_check.GPU_SIZES.robots == ("halfcheetah", "hopper") == tuple(gpu_check.ROBOT_FAMILIES)
+    assert gpu_check.DRY_SIZES.robots == ("halfcheetah",)
 
 
 def test_a_budget_too_small_skips_the_later_stages_and_still_reports(gpu_check, tmp_path, monkeypatch):
@@ -137,6 +137,8 @@ def test_a_failing_stage_is_reported_with_its_error(gpu_check, tmp_path, monkeyp
 def test_the_shell_script_runs_the_check_in_an_existing_venv(tmp_path):
     out = tmp_path / "sh.json"
     environment = {**os.environ, "GPU_CHECK_VENV": sys.prefix, "JAX_PLATFORMS": "cpu"}
+    # a cold JAX start takes over 10 s on 2 busy cores: more than the default 15 s past --budget 0
+    environment["GPU_CHECK_GRACE_S"] = "100"
     command = [str(ROOT / "benchmarks" / "gpu_check.sh"), "--skip-install", "--dry", "--budget", "0", "--out", str(out)]
     done = subprocess.run(command, env=environment, capture_output=True, text=True, check=False, timeout=120)
     assert done.returncode == 0, done.stderr
