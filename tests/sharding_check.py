@@ -23,7 +23,7 @@ from norml.training.train import train_seeds
 SMALL = {
     "num_tasks": 4,
     "rollouts_per_task": 2,
-    "horizon": 20,
+    "horizon": 5,
     "iterations": 2,
     "iterations_per_call": 2,
     "eval_every": 2,
@@ -32,7 +32,8 @@ SMALL = {
 
 CASES = {  # (env, algo, extra fields, seeds)
     "point": ("point-shaped", "norml", {}, [0]),
-    "minibatches": ("point-shaped", "maml", {"ppo_epochs": 2, "ppo_minibatches": 2}, [0]),
+    # the PPO update's masked minibatches; the sharded evaluation is the other cases' (2 programs fewer)
+    "minibatches": ("point-shaped", "maml", {"ppo_epochs": 2, "ppo_minibatches": 2, "eval_every": 0}, [0]),
     "seeds": ("point-shaped", "norml", {}, [0, 1]),
     "cheetah": ("halfcheetah-motor", "norml", {"horizon": 10}, [0]),  # mujoco-batch: a pure_callback per shard
 }

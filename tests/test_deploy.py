@@ -30,6 +30,11 @@ def fresh_agent(small_config):
     return make
 
 
+# The tests of the module's run (a training) run on one xdist worker (`--dist loadgroup`),
+# so that the module fixture is built once.
+RUN_DIR_GROUP = pytest.mark.xdist_group("deploy-run-dir")
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory, small_config):
     out = tmp_path_factory.mktemp("deploy") / "run"
@@ -55,6 +60,7 @@ def assert_trees_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@RUN_DIR_GROUP
 def test_adapting_from_recorded_transitions_reproduces_training_exactly(run_dir):
     agent = norml.load(run_dir)
     assert isinstance(agent, Agent) and agent.iteration == 3 and agent.config.algo == "norml"
@@ -235,6 +241,7 @@ def run_cli(args, capsys):
     return code, out, err
 
 
+@RUN_DIR_GROUP
 def test_cli_adapt_then_rollout(run_dir, tmp_path, capsys):
     env = gymnasium.make("norml/MovePoint-v0", rotation=2.0)
     agent = norml.load(run_dir)
@@ -265,6 +272,7 @@ def test_cli_adapt_then_rollout(run_dir, tmp_path, capsys):
     assert code == 0 and stdout.startswith("meta-policy (norml")
 
 
+@RUN_DIR_GROUP
 def test_cli_user_errors_are_one_line_and_change_nothing(run_dir, tmp_path, capsys):
     obs, act, nxt = recorded(6)
     good = tmp_path / "good.npz"
@@ -389,6 +397,7 @@ def test_written_transitions_read_back_and_an_existing_file_is_kept(tmp_path, fr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.npz"]  # no temporary file left
 
 
+@RUN_DIR_GROUP
 def test_cli_record_then_adapt_equals_adapting_the_recorded_arrays(run_dir, tmp_path, capsys):
     log = tmp_path / "log.npz"
     args = ["record", run_dir, "--task", "2.0", "--episodes", "3", "--seed", "5", "--out", log]
@@ -416,6 +425,7 @@ def test_cli_record_then_adapt_equals_adapting_the_recorded_arrays(run_dir, tmp_
     assert code == 0 and "with rewards" in stdout and read_transitions(log)["rewards"].shape == (1, 10)
 
 
+@RUN_DIR_GROUP
 def test_cli_record_errors_are_one_line_and_write_nothing(run_dir, tmp_path, capsys):
     (tmp_path / "adir.npz").mkdir()
     cases = [

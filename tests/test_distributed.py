@@ -32,6 +32,12 @@ SMALL = [
 ]
 
 
+# The float64 tests train SMALL's structure (its constant schedule keeps --iterations out of the
+# programs): one xdist worker runs them one after another (`--dist loadgroup`), so that the first
+# compiles the 1- and 2-process programs into the session's cache and the others load them.
+FLOAT64_GROUP = pytest.mark.xdist_group("distributed-float64")
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -87,6 +93,7 @@ def assert_rows_close(a: list[dict], b: list[dict], rel: float) -> None:
                 assert math.isclose(x[key], y[key], rel_tol=rel, abs_tol=rel), (key, x["iteration"], x[key], y[key])
 
 
+@FLOAT64_GROUP
 @pytest.mark.parametrize("seeds", [None, "0-1"], ids=["tasks-over-processes", "seeds-over-processes"])
 def test_two_processes_equal_one_in_float64(tmp_path, seeds):
     args = [*SMALL, "--iterations", "4"] + (["--seeds", seeds] if seeds else [])
@@ -149,6 +156,7 @@ def test_a_killed_process_stops_the_other_and_the_run_resumes(tmp_path):
     assert [r["iteration"] for r in rows(run)] == list(range(1, end + 1))  # each iteration once
 
 
+@FLOAT64_GROUP
 def test_sigterm_to_one_process_checkpoints_both_and_the_resume_is_exact(tmp_path):
     """SLURM may signal one task first: every process stops after the same chunk (exit 143)."""
     args = [*SMALL, "--iterations", "400", "--keep-checkpoints", "0"]

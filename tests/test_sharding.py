@@ -35,6 +35,11 @@ def run_check(cases: list[str], x64: bool) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+# The tests of one float64 subprocess (six trainings, most of it compiling): one xdist worker
+# runs them all (`--dist loadgroup`), so the module fixture runs once.
+FLOAT64_GROUP = pytest.mark.xdist_group("sharding-float64")
+
+
 @pytest.fixture(scope="module")
 def float64_runs():
     return run_check(["point", "minibatches", "seeds"], x64=True)
@@ -50,6 +55,7 @@ def assert_rows_close(rows_1: list[list[dict]], rows_2: list[list[dict]], rel: f
                     assert math.isclose(a[key], b[key], rel_tol=rel, abs_tol=rel), (key, a["iteration"], a[key], b[key])
 
 
+@FLOAT64_GROUP
 @pytest.mark.parametrize("case", ["point", "minibatches", "seeds"])
 def test_float64_sharded_training_equals_one_device(float64_runs, case):
     run = float64_runs[case]
@@ -58,6 +64,7 @@ def test_float64_sharded_training_equals_one_device(float64_runs, case):
     assert run["param_diff"] < 1e-9
 
 
+@FLOAT64_GROUP
 def test_seed_axis_trains_each_seed_as_alone(float64_runs):
     """Two seeds over two devices: one seed per device, and the seeds still differ."""
     rows = float64_runs["seeds"]["devices_2"]

@@ -129,6 +129,11 @@ def test_a_backend_that_cannot_open_a_context_gives_a_clear_error(monkeypatch):
 TINY = dict(num_tasks=2, rollouts_per_task=2, eval_every=0, checkpoint_every=0, iterations_per_call=2, iterations=2)
 
 
+# The tests of the module's run: one xdist worker runs them all (`--dist loadgroup`), so that
+# the run is trained once.
+POINT_RUN_GROUP = pytest.mark.xdist_group("render-point-run")
+
+
 @pytest.fixture(scope="module")
 def point_run(tmp_path_factory, small_config):
     from norml.training import train
@@ -148,6 +153,7 @@ def read_video(path) -> np.ndarray:
         return np.stack(list(iio.imiter(path)))
 
 
+@POINT_RUN_GROUP
 def test_rollout_video_writes_every_frame_of_every_episode_as_a_readable_mp4(point_run, tmp_path, capsys):
     import warnings
 
@@ -168,6 +174,7 @@ def test_rollout_video_writes_every_frame_of_every_episode_as_a_readable_mp4(poi
     assert [p.name for p in tmp_path.iterdir()] == ["point.mp4"]  # no temporary file left
 
 
+@POINT_RUN_GROUP
 @pytest.mark.parametrize(
     ("name", "message"),
     [("clip.avi", "must end in .mp4"), ("missing/clip.mp4", "does not exist"), ("adir.mp4", "is a directory")],
@@ -182,6 +189,7 @@ def test_rollout_video_refuses_bad_paths_before_running(point_run, tmp_path, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir.mp4"]
 
 
+@POINT_RUN_GROUP
 def test_a_missing_video_extra_is_named(point_run, tmp_path, capsys, monkeypatch):
     import sys
 

@@ -29,6 +29,11 @@ SMALL = dict(
 )
 
 
+# The tests of the module's runs (three trainings) and of the figures drawn from them: one xdist
+# worker runs them all (`--dist loadgroup`), so that each module fixture is built once.
+RUNS_GROUP = pytest.mark.xdist_group("figures-runs")
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, small_config):
     """norml (2 seeds, laid out two levels down as ALGO/seed_S) and maml-laf (1 seed)."""
@@ -53,6 +58,7 @@ def metrics(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
+@RUNS_GROUP
 def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
     for name in ("learning_curves", "advantage", "trajectories", "rollout_counts"):
         for ext in ("png", "pdf", "json"):
@@ -72,6 +78,7 @@ def eval_rows(path):
     return {r["iteration"]: r["eval_post_return"] for r in metrics(path) if "eval_post_return" in r}
 
 
+@RUNS_GROUP
 def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_rows(runs, figs):
     data = load(figs, "learning_curves_point-shaped")
     norml = data["algorithms"]["norml"]
@@ -89,6 +96,7 @@ def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_
     assert set(data["algorithms"]) == {"norml", "maml-laf"}
 
 
+@RUNS_GROUP
 def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, tmp_path, small_config):
     config = small_config(SMALL, algo="maml", eval_every=0)
     run = tmp_path / "maml"
@@ -118,6 +126,7 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
 
 
+@RUNS_GROUP
 def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_config):
     data = load(figs, "advantage_point-shaped")
     assert [(d["algo"], d["seed"]) for d in data["runs"]] == [("norml", 0), ("norml", 1), ("maml-laf", 0)]
@@ -144,6 +153,7 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_confi
     assert "Cartesian" in report and "A(0 deg) - A(180 deg)" in report
 
 
+@RUNS_GROUP
 def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
     data = load(figs, "trajectories_point-shaped")
     by_algo = {d["algo"]: d for d in data["runs"]}
@@ -164,6 +174,7 @@ def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
             np.testing.assert_allclose(panel["returns"], rewards, rtol=1e-4)
 
 
+@RUNS_GROUP
 def test_rollout_count_curve_has_one_point_per_count(figs):
     data = load(figs, "rollout_counts_point-shaped")
     assert data["rollout_counts"] == [1, 3] and data["seed"] == 7
@@ -178,6 +189,7 @@ def test_rollout_count_curve_has_one_point_per_count(figs):
     assert norml["band"].startswith("95 % percentile bootstrap") and all(r["iteration"] == 10 for r in norml["runs"])
 
 
+@RUNS_GROUP
 def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seeds(runs, figs):
     summary = load(figs, "summary")
     env = summary["envs"]["point-shaped"]
@@ -270,6 +282,7 @@ def test_make_figures_refuses_bad_rollout_counts_before_it_reads_or_writes(tmp_p
 
 
 @pytest.mark.slow
+@RUNS_GROUP
 def test_rollout_counts_norml_against_maml(runs, tmp_path, small_config):
     train(small_config(SMALL, algo="maml"), tmp_path / "maml")
     out = tmp_path / "figs"

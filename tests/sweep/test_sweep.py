@@ -27,6 +27,11 @@ def _journal(out):
     return optuna.storages.JournalStorage(JournalFileBackend(str(out / "study.journal")))
 
 
+# The tests of the module's sweep (3 trials in 2 spawned workers) run on one xdist worker (`--dist loadgroup`),
+# so that the module fixture is built once.
+SWEEP_GROUP = pytest.mark.xdist_group("sweep-study")
+
+
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
     """One real sweep: 3 trials of tiny point-shaped norml runs, 2 spawned workers, one journal."""
@@ -54,6 +59,7 @@ def sweep(tmp_path_factory):
 
 @pytest.mark.slow
 @needs_optuna
+@SWEEP_GROUP
 def test_two_workers_fill_one_study(sweep, capsys):
     code, out = sweep
     assert code == 0
@@ -91,6 +97,7 @@ def test_two_workers_fill_one_study(sweep, capsys):
 
 @pytest.mark.slow
 @needs_optuna
+@SWEEP_GROUP
 def test_best_config_trains(sweep, tmp_path, capsys):
     _, out = sweep
     run = tmp_path / "best"
@@ -118,6 +125,7 @@ def test_best_config_trains(sweep, tmp_path, capsys):
 
 @pytest.mark.slow
 @needs_optuna
+@SWEEP_GROUP
 def test_rerun_adds_nothing_to_a_full_study(sweep, capsys):
     _, out = sweep
     capsys.readouterr()

@@ -36,6 +36,11 @@ class Crash(Exception):
     pass
 
 
+# The tests of the module's uninterrupted run (a training) run on one xdist worker (`--dist loadgroup`),
+# so that the module fixture is built once.
+UNINTERRUPTED_GROUP = pytest.mark.xdist_group("checkpoint-uninterrupted")
+
+
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory, small_config):
     out = tmp_path_factory.mktemp("full") / "run"
@@ -43,6 +48,7 @@ def uninterrupted(tmp_path_factory, small_config):
     return out, result
 
 
+@UNINTERRUPTED_GROUP
 def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path, small_config):
     full_dir, full = uninterrupted
     out = tmp_path / "run"
@@ -64,6 +70,7 @@ def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path, small
     np.testing.assert_array_equal(jax.random.key_data(resumed.state.key), jax.random.key_data(full.state.key))
 
 
+@UNINTERRUPTED_GROUP
 def test_evaluation_rows_hold_means_and_confidence_half_widths(uninterrupted):
     full_dir, _ = uninterrupted
     evaluated = [r for r in rows(full_dir) if "eval_post_return" in r]
@@ -73,6 +80,7 @@ def test_evaluation_rows_hold_means_and_confidence_half_widths(uninterrupted):
         assert -25 < r["eval_post_return"] < 0
 
 
+@UNINTERRUPTED_GROUP
 def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrupted, small_config):
     """Episodes of one task are correlated: the CI runs over the task means of [tasks, episodes]."""
     from scipy import stats
@@ -96,6 +104,7 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
         )
 
 
+@UNINTERRUPTED_GROUP
 def test_evaluation_does_not_change_training(uninterrupted, tmp_path, small_config):
     full_dir, _ = uninterrupted
     result = train(small_config(SMALL, eval_every=0), tmp_path / "run")
@@ -107,6 +116,7 @@ def test_evaluation_does_not_change_training(uninterrupted, tmp_path, small_conf
     assert "eval_post_return" not in result.metrics[-1]
 
 
+@UNINTERRUPTED_GROUP
 def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
     uninterrupted, tmp_path, monkeypatch, small_config
 ):
@@ -132,6 +142,7 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
     assert int(state.iteration) == 20
 
 
+@UNINTERRUPTED_GROUP
 def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupted, tmp_path):
     full_dir, _ = uninterrupted
     latest = run_dir.checkpoint_dir(full_dir)

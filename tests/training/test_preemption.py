@@ -66,11 +66,17 @@ def sigint_handler():
     signal.signal(signal.SIGINT, before)
 
 
+# The tests of the module's reference (an uninterrupted training) run on one xdist worker (`--dist loadgroup`),
+# so that the module fixture is built once.
+REFERENCE_GROUP = pytest.mark.xdist_group("preemption-reference")
+
+
 @pytest.fixture(scope="module")
 def reference(small_config):
     return train(small_config(SMALL))
 
 
+@REFERENCE_GROUP
 def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterrupted_run(
     tmp_path, small_config, reference
 ):
@@ -230,6 +236,7 @@ def _state_of_checkpoints(out):
     return sorted(p.name for p in root.iterdir()), (root / "latest").read_text()
 
 
+@REFERENCE_GROUP
 def test_disk_full_while_writing_a_checkpoint_leaves_the_previous_one_current(
     tmp_path, small_config, monkeypatch, reference, capsys
 ):
@@ -298,6 +305,7 @@ def _free(path):
     return stat.f_bavail * stat.f_frsize
 
 
+@REFERENCE_GROUP
 def test_disk_full_on_a_real_tmpfs(tmp_path, small_config, capsys, reference):
     """A 2 MiB tmpfs, filled after the checkpoint at 10 until 48 KiB are left: room for the
     metrics rows, none for the checkpoint at 20 (~130 KB)."""
