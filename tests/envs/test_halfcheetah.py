@@ -177,6 +177,10 @@ def test_finished_episodes_are_absorbing_and_not_simulated(batch_env):
     assert bool(result.state.done)
 
 
+# XLA's CPU backend at -O0: the MJX step compiles in half the time (minutes on 2 busy cores)
+UNOPTIMIZED = {"xla_backend_optimization_level": 0}
+
+
 def test_mjx_backend_agrees_with_mujoco_batch_over_a_short_horizon(batch_env):
     pytest.importorskip("mujoco.mjx")
     mjx_env = hc.HalfCheetahMotorEnv("mjx")
@@ -195,7 +199,7 @@ def test_mjx_backend_agrees_with_mujoco_batch_over_a_short_horizon(batch_env):
 
             return jax.lax.scan(body, state, actions)[1]
 
-        return jax.device_get(jax.jit(f)(keys, tasks, actions))
+        return jax.device_get(jax.jit(f, compiler_options=UNOPTIMIZED)(keys, tasks, actions))
 
     (obs_b, rew_b, pitch_b), (obs_m, rew_m, pitch_m) = run(batch_env), run(mjx_env)
     np.testing.assert_allclose(obs_m, obs_b, atol=1e-3)

@@ -205,6 +205,10 @@ def test_robots_are_cheap_hashable_and_do_not_import_mujoco():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
+# XLA's CPU backend at -O0: the MJX step compiles in half the time (minutes on 2 busy cores)
+UNOPTIMIZED = {"xla_backend_optimization_level": 0}
+
+
 def test_mjx_backend_agrees_with_mujoco_batch_on_the_hopper_over_a_short_horizon():
     pytest.importorskip("mujoco.mjx")
     n, steps = 2, 10
@@ -223,7 +227,7 @@ def test_mjx_backend_agrees_with_mujoco_batch_on_the_hopper_over_a_short_horizon
 
             return jax.lax.scan(body, state, actions)[1]
 
-        return jax.device_get(jax.jit(f)(keys, actions))
+        return jax.device_get(jax.jit(f, compiler_options=UNOPTIMIZED)(keys, actions))
 
     (obs_b, rew_b), (obs_m, rew_m) = run("mujoco-batch"), run("mjx")
     np.testing.assert_allclose(obs_m, obs_b, atol=1e-3)
