@@ -27,7 +27,7 @@ import time
 import jax
 
 from norml.algorithms import ALGORITHM_NAMES
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
 from norml.presets import resolve_config
 from norml.training.programs import init_states, make_chunk_runner
 
@@ -44,7 +44,7 @@ def _best_of(fn, repeats: int) -> float:
 def measure(env: str, algo: str, iterations: int, repeats: int, overrides: dict | None = None) -> dict:
     config = resolve_config(env, algo, overrides={"iterations_per_call": iterations, **(overrides or {})})
     learner = MetaLearner.from_config(config)
-    state = init_states(learner, [0])  # one run: a leading seed axis of one
+    state = init_states(learner, Hyperparams.from_config(config), [0])  # one run: a leading seed axis of one
     runner = make_chunk_runner(learner, state)
     start = time.perf_counter()
     compiled = runner.lower(state, iterations).compile()
@@ -91,8 +91,9 @@ def seeds_speedup(env: str, algo: str, num_seeds: int, iterations: int, repeats:
     """Seconds per iteration of `num_seeds` vmapped seeds beside one seed, in the same run."""
     config = resolve_config(env, algo, overrides={"iterations_per_call": iterations})
     learner = MetaLearner.from_config(config)
-    single = init_states(learner, [0])
-    stacked = init_states(learner, list(range(num_seeds)))
+    hyper = Hyperparams.from_config(config)
+    single = init_states(learner, hyper, [0])
+    stacked = init_states(learner, hyper, list(range(num_seeds)))
     times = {}
     for name, state in (("single", single), ("vmapped", stacked)):
         compiled = make_chunk_runner(learner, state).lower(state, iterations).compile()

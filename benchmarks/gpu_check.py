@@ -309,14 +309,14 @@ class TrainingPrograms:
             return self.programs[key]._replace(reused=True)
         import jax
 
-        from norml.learner import MetaLearner
+        from norml.learner import Hyperparams, MetaLearner
         from norml.presets import resolve_config
         from norml.training.programs import init_states, make_chunk_runner
 
         config = resolve_config(env, "norml", overrides=overrides)
         learner = MetaLearner.from_config(config)
         start = time.perf_counter()
-        state = jax.block_until_ready(init_states(learner, seeds))
+        state = jax.block_until_ready(init_states(learner, Hyperparams.from_config(config), seeds))
         init_s = time.perf_counter() - start
         start = time.perf_counter()
         runner: Any = make_chunk_runner(learner, state)  # a jax.jit function

@@ -46,7 +46,7 @@ from norml.algorithms import get_algorithm
 from norml.config import TrainConfig
 from norml.errors import NormlError
 from norml.fsutil import read_json, write_bytes_atomic, write_dir_atomic
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.networks import GaussianPolicy
 from norml.rollouts import Batch, Transitions
 from norml.training import checkpoint as ckpt
@@ -75,7 +75,7 @@ def _compiled_act(policy: GaussianPolicy):
 
 def _policy_template(config: TrainConfig):
     learner = MetaLearner.from_config(config)
-    return learner, jax.eval_shape(learner.policy.init, jax.random.key(0))
+    return learner, jax.eval_shape(learner.policy.init, jax.random.key(0), config.log_std_init)
 
 
 class AdaptedPolicy:
@@ -437,12 +437,12 @@ def record(
 
 
 # ---------------------------------------------------------------------------------- the agent
-def _adapt_like_training(learner: MetaLearner, params, tiled: Batch):
+def _adapt_like_training(learner: MetaLearner, params, hyper: Hyperparams, tiled: Batch):
     """theta_i of one task by the very program training runs: `adapt_tasks` vmapped over the
     config's M task slots, which the caller fills with copies of the batch (on the host: XLA
     would simplify a broadcast inside the program); slot 0 is returned. XLA's reductions depend
     on the batch shape, so this is what makes the result bitwise equal to training's."""
-    return jax.tree_util.tree_map(lambda a: a[0], learner.adapt_tasks(params, tiled))
+    return jax.tree_util.tree_map(lambda a: a[0], learner.adapt_tasks(params, hyper, tiled))
 
 
 class Agent:
@@ -500,7 +500,7 @@ class Agent:
         batch = Batch(transitions, _host(rew), _host(np.zeros(transitions.valid.shape, bool)), _host(zeros), {})
         m = self.config.num_tasks
         tiled = jax.tree_util.tree_map(lambda a: np.ascontiguousarray(np.broadcast_to(a[None], (m, *a.shape))), batch)
-        adapted = self._adapt(self.params, tiled)
+        adapted = self._adapt(self.params, self.state.hyperparams, tiled)
         return AdaptedPolicy(self.config, adapted, adapted=True, source=self._source(transitions=used))
 
     def __repr__(self) -> str:

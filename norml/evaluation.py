@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 
     import jax
 
-    from norml.learner import MetaLearner
+    from norml.learner import Hyperparams, MetaLearner
 
 __all__ = [
     "EVAL_SEED",
@@ -80,17 +80,17 @@ def heldout_program(
     adapt_steps: int = 1,
     deterministic: bool = False,
     offset_only: bool = False,
-) -> Callable[[dict, jax.Array], dict]:
-    """The jitted held-out evaluation (params, key) -> `learner.evaluate`'s episode returns
-    [tasks, E] on the env's first `num_tasks` held-out tasks (default: the config's eval_tasks);
+) -> Callable[[dict, Hyperparams, jax.Array], dict]:
+    """The jitted held-out evaluation (params, hyper, key) -> `learner.evaluate`'s episode returns
+    [tasks, E] on the env's first `num_tasks` held-out tasks (default: the spec's eval_tasks);
     K, E, adapt_steps, deterministic and offset_only as `MetaLearner.evaluate` takes them."""
     import jax
 
-    tasks = learner.env.heldout_tasks(num_tasks or learner.config.eval_tasks)
+    tasks = learner.env.heldout_tasks(num_tasks or learner.spec.eval_tasks)
 
-    def evaluate(params, key):
+    def evaluate(params, hyper, key):
         return learner.evaluate(
-            params, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
+            params, hyper, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
         )
 
     return jax.jit(evaluate)
@@ -128,7 +128,7 @@ def evaluate_run(
     rows = []
     for k in adapt_rollouts:
         program = heldout_program(learner, n, k, e, adapt_steps, deterministic, offset_only=True)
-        out = jax.device_get(program(state.params, heldout_key(seed, k)))
+        out = jax.device_get(program(state.params, state.hyperparams, heldout_key(seed, k)))
         pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
         post, post_hw = per_task_mean_and_ci(out["post_returns"])
         rows.append(
@@ -216,8 +216,8 @@ def cross_task_run(
     e = score_episodes or config.rollouts_per_task
     tasks = learner.env.heldout_tasks(n)
     data_key, score_key = heldout_key(seed, k), heldout_key(seed, SCORE_STREAM)
-    program = jax.jit(lambda p, dk, sk: learner.cross_task(p, tasks, dk, sk, k, e, deterministic))
-    out = jax.device_get(program(state.params, data_key, score_key))
+    program = jax.jit(lambda p, h, dk, sk: learner.cross_task(p, h, tasks, dk, sk, k, e, deterministic))
+    out = jax.device_get(program(state.params, state.hyperparams, data_key, score_key))
     matrix = _means(out["cross"])
     post = [matrix[i][i] for i in range(n)]
     offset = _means(out["offset"]) if "offset" in out else None

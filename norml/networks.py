@@ -67,7 +67,6 @@ class GaussianPolicy:
     action_size: int
     hidden: tuple[int, ...] = (50, 50)
     activation: str = "tanh"
-    log_std_init: float = 0.0
     shared_log_std: bool = False  # the reference's single scalar for all action dims
     init_std: float = 0.1
     # "tanh" bounds the mean to the action box: with a clipped env a mean far outside it gets no
@@ -76,15 +75,14 @@ class GaussianPolicy:
     # applied to every observation before the mean network (e.g. env.normalize_observation)
     preprocess: Preprocess | None = None
 
-    def init(self, key: jax.Array, log_std_init: float | jax.Array | None = None) -> Params:
-        """theta: the mean MLP's weights and the log-stds, all `log_std_init` (default the field's;
-        a traced scalar keeps the value out of the compiled program)."""
+    def init(self, key: jax.Array, log_std_init: float | jax.Array) -> Params:
+        """theta: the mean MLP's weights and the log-stds `[act]` (`[1]` shared), all
+        `log_std_init` (a hyperparameter: traced, it stays out of the compiled program)."""
         sizes = (self.observation_size, *self.hidden, self.action_size)
         log_std_size = 1 if self.shared_log_std else self.action_size
-        log_std = self.log_std_init if log_std_init is None else log_std_init
         return {
             "mean": init_mlp(key, sizes, self.init_std),
-            "log_std": jnp.full((log_std_size,), log_std, dtype=jnp.result_type(float)),
+            "log_std": jnp.full((log_std_size,), log_std_init, dtype=jnp.result_type(float)),
         }
 
     def mean(self, params: Params, observation: jax.Array) -> jax.Array:

@@ -75,7 +75,7 @@ def diagnose(path: Path) -> dict:
     task_key, train_key, test_key = jax.random.split(jax.random.key(KEY_SEED), 3)
     tasks = learner.env.sample_tasks(task_key, c.num_tasks)
     train = learner.sample(params["policy"], tasks, train_key, per_task_params=False)
-    adapted, adapt_vjp = jax.vjp(lambda p: learner.adapt_tasks(p, train), params)
+    adapted, adapt_vjp = learner.adapt_tasks_with_vjp(params, state.hyperparams, train)
     test = learner.sample(adapted, tasks, test_key, per_task_params=True)
 
     def fit64(batch, i):
@@ -97,7 +97,7 @@ def diagnose(path: Path) -> dict:
             inner = jax.vmap(normalize_advantages)(inner, train.valid)
 
         def step(p):
-            return jax.vmap(lambda b, a: learner._inner_step(p, b.transitions, a))(train, inner)
+            return jax.vmap(lambda b, a: learner._inner_step(p, state.hyperparams, b.transitions, a))(train, inner)
 
         adapted64, adapt_vjp64 = jax.vjp(step, params)
 

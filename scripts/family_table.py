@@ -30,7 +30,7 @@ import jax.numpy as jnp
 
 from norml import run_dir
 from norml.evaluation import evaluate_run
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
 from norml.presets import LOCOMOTION_FAMILIES
 from norml.training import checkpoint
 from norml.training.programs import init_states
@@ -41,7 +41,7 @@ def offset_against_drift(run: Path) -> tuple[float, float] | None:
     state, config = checkpoint.load(run_dir.checkpoint_dir(run))
     if "offset" not in state.params:
         return None
-    start = init_states(MetaLearner.from_config(config), [config.seed])
+    start = init_states(MetaLearner.from_config(config), Hyperparams.from_config(config), [config.seed])
     theta_0 = jax.tree_util.tree_map(lambda a: a[0], start.params["policy"])
     drift = jax.flatten_util.ravel_pytree(jax.tree_util.tree_map(jnp.subtract, state.params["policy"], theta_0))[0]
     offset = jax.flatten_util.ravel_pytree(state.params["offset"])[0]

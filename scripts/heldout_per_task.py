@@ -36,7 +36,9 @@ def main(argv=None) -> int:
         # a raw key, outside norml.evaluation's heldout_key rule: a draw that no evaluation of
         # norml's makes (results/diagnostics/point-sparse-norml-heldout-redraw.txt used key 0)
         post = np.asarray(
-            jax.device_get(heldout_program(learner)(state.params, jax.random.key(args.key)))["post_returns"]
+            jax.device_get(heldout_program(learner)(state.params, state.hyperparams, jax.random.key(args.key)))[
+                "post_returns"
+            ]
         )
         per_task = post.mean(axis=1)
         angles = np.degrees(np.asarray(getattr(tasks, "rotation", np.zeros(len(per_task)))))

@@ -11,7 +11,7 @@ import pytest
 import norml
 from norml.cli import main
 from norml.deploy import AdaptedPolicy, Agent, DeployError, read_transitions
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
 from norml.training import train
 
 TINY = dict(num_tasks=3, rollouts_per_task=4, eval_every=0, checkpoint_every=0, iterations_per_call=10, iterations=3)
@@ -25,7 +25,7 @@ def fresh_agent(small_config):
     def make(env="point-shaped", algo="norml", **overrides):
         config = small_config(TINY, env=env, algo=algo, **overrides)
         learner = MetaLearner.from_config(config)
-        return Agent(jax.jit(learner.init)(jax.random.key(config.seed)), config)
+        return Agent(jax.jit(learner.init)(jax.random.key(config.seed), Hyperparams.from_config(config)), config)
 
     return make
 
@@ -45,7 +45,7 @@ def training_batch(agent):
     batch = jax.jit(lambda p, t, k: learner.sample(p, t, k, per_task_params=False))(
         state.params["policy"], tasks, train_key
     )
-    return jax.device_get(batch), jax.jit(learner.adapt_tasks)(state.params, batch)
+    return jax.device_get(batch), jax.jit(learner.adapt_tasks)(state.params, state.hyperparams, batch)
 
 
 def assert_trees_equal(a, b):

@@ -13,8 +13,8 @@ from norml.rollouts import rollout_task
 
 
 def test_log_prob_is_the_diagonal_gaussian_density():
-    policy = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3)
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(3, 2, hidden=(5,))
+    params = policy.init(jax.random.key(0), -0.3)
     params["log_std"] = jnp.array([-0.3, 0.4])
     x = jax.random.normal(jax.random.key(1), (7, 3))
     a = jax.random.normal(jax.random.key(2), (7, 2))
@@ -26,23 +26,23 @@ def test_log_prob_is_the_diagonal_gaussian_density():
 
 def test_sample_reports_the_log_prob_of_its_own_action():
     policy = GaussianPolicy(2, 2)
-    params = policy.init(jax.random.key(0))
+    params = policy.init(jax.random.key(0), 0.0)
     x = jax.random.normal(jax.random.key(1), (11, 2))
     action, log_prob = policy.sample(params, x, jax.random.key(3))
     np.testing.assert_allclose(log_prob, policy.log_prob(params, x, action), rtol=1e-5, atol=1e-5)
 
 
 def test_log_std_is_per_dimension_by_default_and_shared_as_an_option():
-    assert GaussianPolicy(4, 3).init(jax.random.key(0))["log_std"].shape == (3,)
+    assert GaussianPolicy(4, 3).init(jax.random.key(0), 0.0)["log_std"].shape == (3,)
     shared = GaussianPolicy(4, 3, shared_log_std=True)
-    params = shared.init(jax.random.key(0))
+    params = shared.init(jax.random.key(0), 0.0)
     assert params["log_std"].shape == (1,)
     assert shared.log_std(params).shape == (3,)
 
 
 def test_mlp_shapes_activation_and_init():
     policy = GaussianPolicy(2, 2, hidden=(50, 50))
-    params = policy.init(jax.random.key(0))
+    params = policy.init(jax.random.key(0), 0.0)
     assert [layer["w"].shape for layer in params["mean"]] == [(2, 50), (50, 50), (50, 2)]
     assert all(float(jnp.max(jnp.abs(layer["b"]))) == 0.0 for layer in params["mean"])
     assert float(jnp.max(jnp.abs(params["mean"][1]["w"]))) <= 0.2 + 1e-6  # truncated at 2 std
@@ -64,7 +64,7 @@ def test_advantage_network_reads_next_state_state_action():
 def test_tanh_mean_squash_bounds_the_mean_to_the_action_box_and_keeps_the_density():
     plain = GaussianPolicy(2, 2, hidden=(4,), init_std=3.0)  # large weights: raw means far outside [-1, 1]
     squashed = GaussianPolicy(2, 2, hidden=(4,), init_std=3.0, mean_squash="tanh")
-    params = plain.init(jax.random.key(0))
+    params = plain.init(jax.random.key(0), 0.0)
     x = 5.0 * jax.random.normal(jax.random.key(1), (64, 2))
     raw = np.asarray(plain.mean(params, x))
     assert np.abs(raw).max() > 2.0
@@ -83,12 +83,12 @@ def _scale(observation):
 
 
 def test_preprocess_equals_the_plain_network_on_preprocessed_inputs():
-    plain = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3)
-    scaled = GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3, preprocess=_scale)
-    assert hash(scaled) == hash(GaussianPolicy(3, 2, hidden=(5,), log_std_init=-0.3, preprocess=_scale))
-    params = plain.init(jax.random.key(0))
+    plain = GaussianPolicy(3, 2, hidden=(5,))
+    scaled = GaussianPolicy(3, 2, hidden=(5,), preprocess=_scale)
+    assert hash(scaled) == hash(GaussianPolicy(3, 2, hidden=(5,), preprocess=_scale))
+    params = plain.init(jax.random.key(0), -0.3)
     # the parameters do not depend on the preprocessing (checkpoints load either way)
-    same = jax.tree_util.tree_map(np.array_equal, params, scaled.init(jax.random.key(0)))
+    same = jax.tree_util.tree_map(np.array_equal, params, scaled.init(jax.random.key(0), -0.3))
     assert all(jax.tree_util.tree_leaves(same))
     obs = 3.0 * jax.random.normal(jax.random.key(1), (7, 3))
     action, noise = jax.random.normal(jax.random.key(2), (2, 7, 2))

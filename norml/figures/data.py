@@ -69,20 +69,22 @@ def clean(obj):
 
 
 class Learners:
-    """One MetaLearner (and its compiled functions) per config up to the seed."""
+    """One MetaLearner (and its compiled functions) per learner spec: configs that differ only in
+    the seed or hyperparameters share them (the functions take a state's `hyperparams`)."""
 
     def __init__(self):
         self._cache: dict[Any, Any] = {}
 
     def get(self, config: TrainConfig, name: Hashable, build: Callable[[Any], Any] | None):
-        """`build(learner)` for the learner of `config` (any seed), cached under `name`; None: the learner."""
-        from norml.learner import MetaLearner
+        """`build(learner)` for the learner of `config`, cached under `name`; None: the learner."""
+        from norml.learner import LearnerSpec, MetaLearner
 
-        key = (config.replace(seed=0), name)
+        spec = LearnerSpec.from_config(config)
+        key = (spec, name)
         if key not in self._cache:
-            learner_key = (config.replace(seed=0), None)
+            learner_key = (spec, None)
             if learner_key not in self._cache:
-                self._cache[learner_key] = MetaLearner.from_config(config.replace(seed=0))
+                self._cache[learner_key] = MetaLearner.from_spec(spec)
             learner = self._cache[learner_key]
             self._cache[key] = learner if build is None else build(learner)
         return self._cache[key]
@@ -235,7 +237,7 @@ def trajectory_data(run: Run, learners: Learners, seed: int, count: int = TRAJEC
     tasks = PointTask(jnp.zeros((1,), jnp.float32))
 
     def build(learner):
-        def fn(params, key):
+        def fn(params, hyper, key):
             keys = jax.random.split(key, 4)
             meta = learner.sample(params["policy"], tasks, keys[0], per_task_params=False, num_rollouts=count)
             out = {"meta": meta}
@@ -243,13 +245,14 @@ def trajectory_data(run: Run, learners: Learners, seed: int, count: int = TRAJEC
                 shifted = jax.tree_util.tree_map(jnp.add, params["policy"], params["offset"])
                 out["meta_offset"] = learner.sample(shifted, tasks, keys[1], per_task_params=False, num_rollouts=count)
             data = learner.sample(params["policy"], tasks, keys[2], per_task_params=False, num_rollouts=k)
-            adapted = learner.adapt_tasks(params, data)
+            adapted = learner.adapt_tasks(params, hyper, data)
             out["fine_tuned"] = learner.sample(adapted, tasks, keys[3], per_task_params=True, num_rollouts=count)
             return out
 
         return jax.jit(fn)
 
-    batches = jax.device_get(learners.get(run.config, "trajectories", build)(params, jax.random.key(seed)))
+    program = learners.get(run.config, "trajectories", build)
+    batches = jax.device_get(program(params, state.hyperparams, jax.random.key(seed)))
     panels = {}
     for name in PANELS:
         if name not in batches:
@@ -284,16 +287,17 @@ def pitch_data(run: Run, learners: Learners, seed: int) -> dict:
     tasks = learner.env.heldout_tasks(c.eval_tasks)
 
     def build(learner):
-        def fn(params, key):
+        def fn(params, hyper, key):
             k1, k2 = jax.random.split(key)
             data = learner.sample(params["policy"], tasks, k1, per_task_params=False)
-            adapted = learner.adapt_tasks(params, data)
+            adapted = learner.adapt_tasks(params, hyper, data)
             post = learner.sample(adapted, tasks, k2, per_task_params=True)
             return post.info["pitch"], post.valid, post.rewards.sum(-1)
 
         return jax.jit(fn)
 
-    pitch, valid, returns = jax.device_get(learners.get(c, "pitch", build)(state.params, jax.random.key(seed)))
+    program = learners.get(c, "pitch", build)
+    pitch, valid, returns = jax.device_get(program(state.params, state.hyperparams, jax.random.key(seed)))
     values = np.asarray(pitch, np.float64)[np.asarray(valid)]
     return {
         **_run_fields(run),
@@ -341,7 +345,7 @@ def rollout_count_data(
                     heldout_program, num_tasks=c.eval_tasks, adapt_rollouts=k, score_episodes=c.rollouts_per_task
                 )
                 fn = learners.get(c, ("evaluate", k), build)
-                out = jax.device_get(fn(state.params, heldout_key(seed, k)))
+                out = jax.device_get(fn(state.params, state.hyperparams, heldout_key(seed, k)))
                 post_row.append(float(np.mean(out["post_returns"])))
                 pre_row.append(float(np.mean(out["pre_returns"])))
             per_seed_post.append(post_row)

@@ -35,13 +35,14 @@ def film_strip_data(run: Run, learners, seed: int, frames: int = FILM_FRAMES) ->
     swapped = jax.tree_util.tree_map(lambda a: a[SWAPPED_TASK : SWAPPED_TASK + 1], heldout)
 
     def build(learner):
-        def fn(params, key):
+        def fn(params, hyper, key):
             data = learner.sample(params["policy"], swapped, key, per_task_params=False)
-            return learner.adapt_tasks(params, data)
+            return learner.adapt_tasks(params, hyper, data)
 
         return jax.jit(fn)
 
-    adapted = jax.device_get(learners.get(c, "film_strips", build)(state.params, jax.random.key(seed)))
+    program = learners.get(c, "film_strips", build)
+    adapted = jax.device_get(program(state.params, state.hyperparams, jax.random.key(seed)))
     policy = AdaptedPolicy(c, jax.tree_util.tree_map(lambda a: a[0], adapted), adapted=learner.algorithm.adapts)
     env = HalfCheetahMotorEnv(swap=True)
     observation, _ = env.reset(seed=seed)

@@ -1,4 +1,4 @@
-"""What a training carries between meta-iterations, and how hyperparameters enter it as data."""
+"""What a training carries between meta-iterations: the TrainState."""
 
 from __future__ import annotations
 
@@ -8,14 +8,8 @@ from typing import Any, NamedTuple
 import jax
 
 from norml.envs.base import Env
+from norml.learner.spec import Hyperparams
 from norml.networks import Params
-
-HYPERPARAMETERS = ("outer_lr", "inner_lr_init", "log_std_init")
-"""Config fields that reach the compiled programs only as data, a TrainState's `hyperparams`:
-Adam's rate beta, alpha (fixed, or the learned alpha's initial value) and the initial log-std.
-Configs that differ only in them compile to one program (`structure`): a sweep's trials share it."""
-
-TRACED = float("nan")  # what `structure` puts in those fields: a value read from it by mistake poisons the run
 
 
 class TrainState(NamedTuple):
@@ -26,7 +20,7 @@ class TrainState(NamedTuple):
     opt_state: Any
     key: jax.Array
     iteration: jax.Array  # int32 scalar: iterations completed
-    hyperparams: dict[str, jax.Array]  # HYPERPARAMETERS -> scalar, from the config; not checkpointed
+    hyperparams: Hyperparams  # beta, alpha, the initial log-std, from the config; not checkpointed
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 import norml
 from norml.config import TrainConfig
 from norml.fsutil import write_bytes_synced, write_dir_atomic
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.run_dir import (
     LATEST,
     STEP_PREFIX,
@@ -117,8 +117,9 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
     root = checkpoints_dir(run_dir)
     root.mkdir(parents=True, exist_ok=True)
     iteration = int(state.iteration)
-    # hyperparams are the config's (in meta.json), not state to restore
-    payload, record = encode_tree(state._replace(key=jax.random.key_data(state.key), hyperparams={}))
+    # hyperparams are the config's (in meta.json), not state to restore: stored as a tree without leaves
+    stored = state._replace(key=jax.random.key_data(state.key), hyperparams={})  # type: ignore[arg-type]
+    payload, record = encode_tree(stored)
     meta = {
         "format_version": FORMAT_VERSION,
         "norml_version": norml.__version__,
@@ -185,11 +186,11 @@ def load(checkpoint: str | Path, config: TrainConfig | None = None) -> tuple[Tra
         payload = (checkpoint / "arrays.npz").read_bytes()
     except OSError as exc:
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: cannot read arrays.npz ({exc.strerror})") from None
-    learner = MetaLearner.from_config(config)
-    template = jax.eval_shape(learner.init, jax.random.key(0))
+    learner, hyper = MetaLearner.from_config(config), Hyperparams.from_config(config)
+    template = jax.eval_shape(learner.init, jax.random.key(0), hyper)
     template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key), hyperparams={})
     state = decode_tree(payload, meta.get("arrays_sha256"), template, f"checkpoint {str(checkpoint)!r}")
-    state = state._replace(key=jax.random.wrap_key_data(state.key), hyperparams=learner.hyperparameters())
+    state = state._replace(key=jax.random.wrap_key_data(state.key), hyperparams=hyper)
     if int(state.iteration) != meta.get("iteration"):
         raise CheckpointError(f"checkpoint {str(checkpoint)!r}: iteration in meta.json and arrays disagree")
     return jax.device_put(state), config

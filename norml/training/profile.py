@@ -1,9 +1,10 @@
 """Where a meta-iteration's time goes: its phases compiled and timed one by one.
 
 The training iteration is one fused program, so its phases cannot be timed inside it. At a
-profiling iteration the same phases (sampling D_train and D_test, the inner step, the outer
-gradient and Adam step) run as separate compiled calls on the current state; their seconds
-are an estimate of the split (their sum is usually a little above the fused iteration's).
+profiling iteration `MetaLearner.iteration` itself runs on the current state with a phase
+runner that compiles each phase (`sample_train`, `adapt_tasks_with_vjp`, `sample_test`,
+`outer_update`) as a program of its own and times it; the result is discarded. The seconds are
+an estimate of the split (their sum is usually a little above the fused iteration's).
 """
 
 from __future__ import annotations
@@ -15,36 +16,40 @@ import jax
 
 from norml.learner import MetaLearner, TrainState
 
+# the phases of MetaLearner.iteration behind each reported time
+PHASE_TIMES = {
+    "time_sampling": ("sample_train", "sample_test"),
+    "time_adaptation": ("adapt_tasks_with_vjp",),
+    "time_outer_update": ("outer_update",),
+}
 
-def _timed(fn, *args) -> tuple[float, object]:
-    jax.block_until_ready(fn(*args))  # compile (first time) and warm up
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return time.perf_counter() - start, out
+
+def timed_phase_runner(compiled: dict[str, Callable], seconds: dict[str, float]) -> Callable:
+    """A PhaseRunner (`run(name, phase, *args)`) that calls each phase as its own jitted program,
+    kept in `compiled` by name, and records in `seconds[name]` the time of a call after a
+    warm-up (the first call compiles)."""
+
+    def run(name: str, phase: Callable, *args):
+        if name not in compiled:
+            compiled[name] = jax.jit(phase)
+        jax.block_until_ready(compiled[name](*args))  # compile (first time) and warm up
+        start = time.perf_counter()
+        out = jax.block_until_ready(compiled[name](*args))
+        seconds[name] = time.perf_counter() - start
+        return out
+
+    return run
 
 
 def make_profiler(learner: MetaLearner) -> Callable[[TrainState], dict[str, float]]:
-    num_tasks = learner.config.num_tasks
-    sample_train = jax.jit(
-        lambda params, tasks, key: learner.sample(params["policy"], tasks, key, per_task_params=False)
-    )
-    adapt = jax.jit(learner.adapt_tasks)
-    sample_test = jax.jit(lambda adapted, tasks, key: learner.sample(adapted, tasks, key, per_task_params=True))
-
-    def outer(params, opt_state, train, test):
-        advantages = jax.vmap(learner.outer_advantages)(test)
-        grads = jax.grad(learner.outer_loss)(params, train, test, advantages)
-        return learner.apply_gradients(params, opt_state, grads)
-
-    outer = jax.jit(outer)
+    """`profile(state)` for a state without a seed axis: the seconds of one iteration's phases
+    on it, as {"time_sampling", "time_adaptation", "time_outer_update"}; each phase compiles
+    once, at the first profile."""
+    compiled: dict[str, Callable] = {}
 
     def profile(state: TrainState) -> dict[str, float]:
-        task_key, train_key, test_key = jax.random.split(state.key, 3)
-        tasks = learner.env.sample_tasks(task_key, num_tasks)
-        t_train, train = _timed(sample_train, state.params, tasks, train_key)
-        t_adapt, adapted = _timed(adapt, state.params, train)
-        t_test, test = _timed(sample_test, adapted, tasks, test_key)
-        t_outer, _ = _timed(outer, state.params, state.opt_state, train, test)
-        return {"time_sampling": t_train + t_test, "time_adaptation": t_adapt, "time_outer_update": t_outer}
+        seconds: dict[str, float] = {}
+        learner.iteration(state, run=timed_phase_runner(compiled, seconds))
+        return {key: sum(seconds[name] for name in phases) for key, phases in PHASE_TIMES.items()}
 
     return profile

@@ -20,7 +20,7 @@ from jax.sharding import PartitionSpec as P
 
 from norml import parallel
 from norml.evaluation import EVAL_SEED, heldout_key
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.parallel import SEEDS, TASKS
 from norml.statistics import per_task_mean_and_ci
 
@@ -105,15 +105,16 @@ def make_chunk_runner(
     state, so its program is the plain, unbatched one. With `mesh`, the state is sharded over
     its seed axis (`norml.parallel.place`) and the metrics come back replicated.
 
-    Kept per `learner.structure()`: the configs of a sweep's trials, which differ only in
-    hyperparameters (the state's traced `hyperparams` and initial parameters), share one program.
+    Kept per learner (its spec, env, algorithm and networks): the configs of a sweep's trials,
+    which differ only in hyperparameters (the state's traced `hyperparams` and initial
+    parameters), share one program.
     """
-    return _chunk_runner(learner.structure(), int(state.iteration.shape[0]), mesh)
+    return _chunk_runner(learner, int(state.iteration.shape[0]), mesh)
 
 
 @functools.lru_cache(maxsize=16)
 def _chunk_runner(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable[[TrainState, int], tuple]:
-    chunk = learner.config.iterations_per_call
+    chunk = learner.spec.iterations_per_call
     if mesh is None:
         return jax.jit(_seeds_chunk(learner, num_seeds, chunk), compiler_options=compiler_options())
     local = _seeds_chunk(_sharded(learner), num_seeds // mesh.shape[SEEDS], chunk)
@@ -127,28 +128,28 @@ def _chunk_runner(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Ca
 
 def make_evaluation_program(
     learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None = None
-) -> Callable[[dict, dict, int], dict[str, jax.Array]]:
+) -> Callable[[dict, Hyperparams, int], dict[str, jax.Array]]:
     """A jitted (params[seeds], hyperparams[seeds], iteration) -> {"pre_returns", "post_returns"}:
     [seeds, tasks, episodes]. `hyperparams` are a TrainState's (the fixed alpha adapts).
 
     Held-out tasks (`eval_tasks` of them) with the key `heldout_key(EVAL_SEED, iteration)`
     (norml.evaluation's rule), so every seed and every evaluation of the same iteration sees the
     same episodes.
-    Kept per `learner.structure()`: configs that differ only in hyperparameters share it.
+    Kept per learner: configs that differ only in hyperparameters share it.
     """
-    return _evaluation_program(learner.structure(), num_seeds, mesh)
+    return _evaluation_program(learner, num_seeds, mesh)
 
 
 @functools.lru_cache(maxsize=16)
 def _evaluation_program(learner: MetaLearner, num_seeds: int, mesh: Mesh | None) -> Callable:
-    tasks = learner.env.heldout_tasks(learner.config.eval_tasks)
+    tasks = learner.env.heldout_tasks(learner.spec.eval_tasks)
 
     def program(evaluator: MetaLearner, seeds: int) -> Callable:
         def run(params, hyperparams, iteration):
             key = heldout_key(EVAL_SEED, iteration)
 
             def evaluate(p, h, k):
-                return evaluator.bind(h).evaluate(p, tasks, k)
+                return evaluator.evaluate(p, h, tasks, k)
 
             return over_seeds(evaluate, seeds, in_axes=(0, 0, None))(params, hyperparams, key)
 
@@ -195,19 +196,20 @@ def make_evaluator(learner: MetaLearner, num_seeds: int = 1, mesh: Mesh | None =
     return evaluate
 
 
-def init_states(learner: MetaLearner, seeds: list[int]) -> TrainState:
-    """The initial states of `seeds`, stacked on a leading seed axis (one compile, not ~100 eager ops;
-    one program for configs that differ only in hyperparameters)."""
+def init_states(learner: MetaLearner, hyper: Hyperparams, seeds: list[int]) -> TrainState:
+    """The initial states of `seeds` with the hyperparameters `hyper` (scalars), stacked on a
+    leading seed axis (one compile, not ~100 eager ops; one program for configs that differ only
+    in hyperparameters)."""
     keys = jnp.stack([jax.random.key(s) for s in seeds])
-    return _init_program(learner.structure(), len(seeds))(keys, learner.hyperparameters())
+    return _init_program(learner, len(seeds))(keys, hyper)
 
 
 @functools.lru_cache(maxsize=16)
 def _init_program(learner: MetaLearner, num_seeds: int) -> Callable:
-    return jax.jit(over_seeds(lambda key, h: learner.bind(h).init(key), num_seeds, in_axes=(0, None)))
+    return jax.jit(over_seeds(learner.init, num_seeds, in_axes=(0, None)))
 
 
 def clear_programs() -> None:
-    """Forget the compiled programs kept per learner structure (the next training compiles afresh)."""
+    """Forget the compiled programs kept per learner (the next training compiles afresh)."""
     for cached in (_chunk_runner, _evaluation_program, _init_program):
         cached.cache_clear()

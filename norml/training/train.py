@@ -26,7 +26,7 @@ from jax.sharding import Mesh, PartitionSpec
 from norml import parallel, run_dir
 from norml.config import TrainConfig
 from norml.errors import NonFiniteError, Preempted, ProcessLost, ShardingError
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.run_dir import RunDirError, seed_dir
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
@@ -97,7 +97,7 @@ def iterate_training(
     """
     learner = MetaLearner.from_config(config)
     if state is None:
-        state = init_states(learner, [config.seed])
+        state = init_states(learner, Hyperparams.from_config(config), [config.seed])
     num_seeds = int(state.iteration.shape[0])
     if mesh is not None and config.profile_every > 0:
         raise ShardingError("profile_every times one device's program: profile with --devices 1")
@@ -298,7 +298,8 @@ def _train(
     if resume:
         states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s for s, _ in opened])
     else:
-        states = init_states(MetaLearner.from_config(configs[0]), [c.seed for c in configs])
+        learner, hyper = MetaLearner.from_config(configs[0]), Hyperparams.from_config(configs[0])
+        states = init_states(learner, hyper, [c.seed for c in configs])
     logs = [
         _RunLog(o if writer else None, c, kept, append=resume)
         for o, c, (_, kept) in zip(outs, configs, opened, strict=True)

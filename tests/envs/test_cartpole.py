@@ -203,8 +203,8 @@ def test_registry_and_hashing():
 
 def test_rollout_records_true_state():
     env = cartpole_sensor_env()
-    policy = GaussianPolicy(4, 1, log_std_init=0.0, preprocess=env.normalize_observation)
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(4, 1, preprocess=env.normalize_observation)
+    params = policy.init(jax.random.key(0), 0.0)
     task = one_task(10.0)
     act = functools.partial(policy.act_with_noise, params)
     batch = jax.jit(lambda k: rollout_task(env, act, task, k, 8, 120))(jax.random.key(1))

@@ -100,10 +100,8 @@ class GridResetCheetah(hc.HalfCheetahMotorEnv):
 def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
     env = GridResetCheetah("mujoco-batch")
     num_tasks, num_rollouts, horizon = 2, 3, 80
-    policy = GaussianPolicy(
-        14, 6, hidden=(16,), activation="tanh", log_std_init=0.0, preprocess=env.normalize_observation
-    )
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(14, 6, hidden=(16,), activation="tanh", preprocess=env.normalize_observation)
+    params = policy.init(jax.random.key(0), 0.0)
     tasks = hc.CheetahTask(jnp.array([1.0, 0.0]))
     key = jax.random.key(11)
 
@@ -149,8 +147,8 @@ def test_rollout_tasks_jitted_and_vmapped_equals_plain_mjdata():
 def test_simulator_threads_do_not_change_a_rollout():
     """mujoco.batch steps each env on one thread: 1 or 2 threads give the same bits (a run may
     resume with another --sim-threads, as results/fig6b's DR did)."""
-    policy = GaussianPolicy(14, 6, hidden=(16,), activation="tanh", log_std_init=0.0)
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(14, 6, hidden=(16,), activation="tanh")
+    params = policy.init(jax.random.key(0), 0.0)
     tasks = hc.CheetahTask(jnp.array([1.0, 0.0, 0.0, 1.0]))
     batches = []
     for threads in (1, 2):

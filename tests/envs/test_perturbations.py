@@ -120,12 +120,12 @@ def test_families_are_hashable_values_and_train():
     assert a == b and hash(a) == hash(b) and a != perturb(PointMassEnv(), ActuatorGain(2), "pm-gain", 3)
     np.testing.assert_array_equal(a.heldout_tasks(4).gain, b.heldout_tasks(4).gain)
     from norml.config import TrainConfig
-    from norml.learner import MetaLearner
+    from norml.learner import Hyperparams, MetaLearner
 
     config = TrainConfig(num_tasks=2, rollouts_per_task=3, horizon=5, iterations=2)
     learner = MetaLearner.from_config(config, env=a)
     assert learner.env is a
-    state, metrics = jax.jit(learner.iteration)(learner.init(jax.random.key(0)))
+    state, metrics = jax.jit(learner.iteration)(learner.init(jax.random.key(0), Hyperparams.from_config(config)))
     assert bool(metrics["parameters_finite"]) and np.isfinite(float(metrics["post_return"]))
 
 

@@ -56,8 +56,8 @@ def test_env_constants_follow_the_paper():
 
 def test_reaching_the_goal_ends_the_sparse_episode_and_masks_the_rest():
     env = envs.make("point-sparse")
-    policy = GaussianPolicy(2, 2, hidden=(3,), log_std_init=-30.0, preprocess=env.normalize_observation)
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(2, 2, hidden=(3,), preprocess=env.normalize_observation)
+    params = policy.init(jax.random.key(0), -30.0)
     params["mean"][-1]["w"] = jnp.zeros_like(params["mean"][-1]["w"])
     params["mean"][-1]["b"] = jnp.array([0.5, 0.0])  # two half steps reach (1, 0) with phi = 0
     act = functools.partial(policy.act_with_noise, params)
@@ -75,8 +75,8 @@ def test_reaching_the_goal_ends_the_sparse_episode_and_masks_the_rest():
 def test_shaped_episode_runs_to_the_horizon_with_unclipped_actions_stored():
     env = envs.make("point-shaped")
     # wide: many samples fall outside [-1, 1]
-    policy = GaussianPolicy(2, 2, log_std_init=1.0, preprocess=env.normalize_observation)
-    params = policy.init(jax.random.key(0))
+    policy = GaussianPolicy(2, 2, preprocess=env.normalize_observation)
+    params = policy.init(jax.random.key(0), 1.0)
     act = functools.partial(policy.act_with_noise, params)
     batch = rollout_task(env, act, PointTask(jnp.float32(0.3)), jax.random.key(2), 5, env.horizon)
     assert bool(np.all(batch.valid)) and not bool(np.any(batch.terminated))

@@ -26,7 +26,7 @@ from norml.evaluation import (
     needs_adaptation,
     specificity,
 )
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
 from norml.presets import resolve_config
 
 FIG3A = Path(__file__).resolve().parents[2] / "results" / "fig3a"
@@ -206,7 +206,8 @@ def _untrained_run(path, config):
     path.mkdir(parents=True)
     run_dir.write_config(path, config)
     run_dir.start_metrics(path)
-    checkpoint.save(path, MetaLearner.from_config(config).init(jax.random.key(config.seed)), config)
+    state = MetaLearner.from_config(config).init(jax.random.key(config.seed), Hyperparams.from_config(config))
+    checkpoint.save(path, state, config)
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
 
 tree_map = jax.tree_util.tree_map
 
@@ -16,19 +16,20 @@ TINY = dict(num_tasks=2, rollouts_per_task=3, horizon=4, policy_hidden=(4,), adv
 
 @pytest.fixture
 def tiny_learner(small_config):
-    """tiny_learner(algo, **fields): a MetaLearner on a tiny point-shaped config."""
+    """tiny_learner(algo, **fields): (a MetaLearner, its Hyperparams) of a tiny point-shaped config."""
 
     def make(algo, **overrides):
         inner_lr = {} if algo == "dr" else {"inner_lr_init": 0.3}
-        return MetaLearner.from_config(small_config(TINY, inner_lr, algo=algo, **overrides))
+        config = small_config(TINY, inner_lr, algo=algo, **overrides)
+        return MetaLearner.from_config(config), Hyperparams.from_config(config)
 
     return make
 
 
-def sampled_problem(learner, seed=0):
+def sampled_problem(learner, hyper, seed=0):
     """Meta-params (with non-trivial offset and inner lrs) and fixed D_train, D_test, advantages."""
     key = jax.random.key(seed)
-    params = learner.init_params(key)
+    params = learner.init_params(key, hyper)
 
     def perturb(p, k):
         return p + 0.1 * jax.random.normal(k, p.shape, p.dtype)
@@ -37,10 +38,10 @@ def sampled_problem(learner, seed=0):
     params = jax.tree_util.tree_unflatten(
         treedef, [perturb(p, k) for p, k in zip(leaves, jax.random.split(key, len(leaves)), strict=True)]
     )
-    tasks = learner.env.sample_tasks(jax.random.key(seed + 1), learner.config.num_tasks)
+    tasks = learner.env.sample_tasks(jax.random.key(seed + 1), learner.spec.num_tasks)
     sample = jax.jit(learner.sample, static_argnames="per_task_params")
     train = sample(params["policy"], tasks, jax.random.key(seed + 2), per_task_params=False)
-    adapted = jax.jit(learner.adapt_tasks)(params, train)
+    adapted = jax.jit(learner.adapt_tasks)(params, hyper, train)
     test = sample(adapted, tasks, jax.random.key(seed + 3), per_task_params=True)
     # old log-probs a little off the current ones, so the PPO ratio is not exactly 1
     test = test._replace(log_probs=test.log_probs + 0.05 * jax.random.normal(jax.random.key(9), test.log_probs.shape))
@@ -60,9 +61,9 @@ def sampled_problem(learner, seed=0):
 )
 def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, surrogate, tiny_learner):
     with jax.enable_x64(True):
-        learner = tiny_learner(algo, inner_lr_type=inner_lr_type, inner_surrogate=surrogate)
-        params, train, test, advantages = sampled_problem(learner)
-        loss = jax.jit(lambda p: learner.outer_loss(p, train, test, advantages))
+        learner, hyper = tiny_learner(algo, inner_lr_type=inner_lr_type, inner_surrogate=surrogate)
+        params, train, test, advantages = sampled_problem(learner, hyper)
+        loss = jax.jit(lambda p: learner.outer_loss(p, hyper, train, test, advantages))
         grads = jax.jit(jax.grad(loss))(params)
         groups = {"policy", "offset", "inner_lr", "advantage"} & set(params)
         expected_groups = {"policy"} | ({"offset"} if learner.algorithm.offset else set())
@@ -105,8 +106,8 @@ def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
     from norml.networks import GaussianPolicy
 
     with jax.enable_x64(True):
-        policy = GaussianPolicy(2, 2, hidden=(3,), log_std_init=-0.5)
-        theta0 = policy.init(jax.random.key(0))
+        policy = GaussianPolicy(2, 2, hidden=(3,))
+        theta0 = policy.init(jax.random.key(0), -0.5)
         x = jax.random.normal(jax.random.key(1), (20, 2))
         a = jax.random.normal(jax.random.key(2), (20, 2))
         adv = jax.random.normal(jax.random.key(3), (20,))
@@ -133,16 +134,16 @@ def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
 
 def test_first_order_leaves_the_advantage_network_without_gradient(tiny_learner):
     with jax.enable_x64(True):
-        learner = tiny_learner("norml", first_order=True, inner_lr_type="scalar")
-        params, train, test, advantages = sampled_problem(learner)
-        grads = jax.jit(jax.grad(learner.outer_loss))(params, train, test, advantages)
+        learner, hyper = tiny_learner("norml", first_order=True, inner_lr_type="scalar")
+        params, train, test, advantages = sampled_problem(learner, hyper)
+        grads = jax.jit(jax.grad(learner.outer_loss))(params, hyper, train, test, advantages)
         assert all(float(jnp.max(jnp.abs(g))) == 0.0 for g in jax.tree_util.tree_leaves(grads["advantage"]))
         assert float(jnp.abs(grads["inner_lr"])) > 0  # alpha still learns: -sg(g) . dL/dtheta_i
 
 
 def test_reused_sampling_pass_gives_the_general_updates_gradient(tiny_learner):
-    learner = tiny_learner("norml", inner_lr_type="per_parameter")
-    state = learner.init(jax.random.key(0))
+    learner, hyper = tiny_learner("norml", inner_lr_type="per_parameter")
+    state = learner.init(jax.random.key(0), hyper)
     fast_state, fast_metrics = jax.jit(learner.iteration)(state)
     general = type(learner).single_outer_step
     try:
@@ -158,19 +159,19 @@ def test_reused_sampling_pass_gives_the_general_updates_gradient(tiny_learner):
 
 
 def test_norml_adaptation_cannot_see_rewards(tiny_learner):
-    learner = tiny_learner("norml")
-    params, train, _, _ = sampled_problem(learner)
+    learner, hyper = tiny_learner("norml")
+    params, train, _, _ = sampled_problem(learner, hyper)
     other_rewards = train._replace(rewards=jax.random.normal(jax.random.key(5), train.rewards.shape) * 100)
     adapt = jax.jit(learner.adapt_tasks)
-    a, b = adapt(params, train), adapt(params, other_rewards)
+    a, b = adapt(params, hyper, train), adapt(params, hyper, other_rewards)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
     # the same change does move MAML's adapted parameters (the check above can fail)
-    maml = tiny_learner("maml-offset")
-    params, train, _, _ = sampled_problem(maml)
+    maml, hyper = tiny_learner("maml-offset")
+    params, train, _, _ = sampled_problem(maml, hyper)
     adapt = jax.jit(maml.adapt_tasks)
-    moved = adapt(params, train._replace(rewards=train.rewards * -3.0 + 1.0))
-    same = adapt(params, train)
+    moved = adapt(params, hyper, train._replace(rewards=train.rewards * -3.0 + 1.0))
+    same = adapt(params, hyper, train)
     assert any(
         float(jnp.max(jnp.abs(x - y))) > 1e-6
         for x, y in zip(jax.tree_util.tree_leaves(moved), jax.tree_util.tree_leaves(same), strict=True)
@@ -178,13 +179,13 @@ def test_norml_adaptation_cannot_see_rewards(tiny_learner):
 
 
 def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
-    learner = tiny_learner("norml", inner_lr_init=0.0)  # alpha = 0: adapted = theta + offset exactly
-    params = learner.init_params(jax.random.key(0))
+    learner, hyper = tiny_learner("norml", inner_lr_init=0.0)  # alpha = 0: adapted = theta + offset exactly
+    params = learner.init_params(jax.random.key(0), hyper)
     params["offset"] = tree_map(lambda p: jnp.full_like(p, 0.25), params["offset"])
     tasks = learner.env.sample_tasks(jax.random.key(1), 2)
     sample = jax.jit(learner.sample, static_argnames="per_task_params")
     train = sample(params["policy"], tasks, jax.random.key(2), per_task_params=False)
-    adapted = jax.jit(learner.adapt_tasks)(params, train)
+    adapted = jax.jit(learner.adapt_tasks)(params, hyper, train)
     for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"]), strict=True):
         np.testing.assert_allclose(a, jnp.broadcast_to(p + 0.25, a.shape), rtol=1e-6)
     test = sample(adapted, tasks, jax.random.key(3), per_task_params=True)
@@ -194,7 +195,7 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
     np.testing.assert_allclose(train.log_probs, learner.policy.log_prob(params["policy"], s_train, a_train), atol=1e-4)
     np.testing.assert_allclose(test.log_probs, learner.policy.log_prob(meta_plus_offset, s_test, a_test), atol=1e-4)
     # and the iteration samples D_train with theta: the offset changes nothing before adaptation
-    state = learner.init(jax.random.key(4))
+    state = learner.init(jax.random.key(4), hyper)
     with_offset = state._replace(params={**state.params, "offset": params["offset"]})
     iteration = jax.jit(learner.iteration)
     _, m0 = iteration(state)
@@ -204,18 +205,18 @@ def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
 
 
 def test_domain_randomization_does_not_adapt(tiny_learner):
-    learner = tiny_learner("dr")
-    params, train, _, _ = sampled_problem(learner)
+    learner, hyper = tiny_learner("dr")
+    params, train, _, _ = sampled_problem(learner, hyper)
     assert set(params) == {"policy"}
-    adapted = learner.adapt_tasks(params, train)
+    adapted = learner.adapt_tasks(params, hyper, train)
     for a, p in zip(jax.tree_util.tree_leaves(adapted), jax.tree_util.tree_leaves(params["policy"]), strict=True):
         np.testing.assert_array_equal(a, jnp.broadcast_to(p, a.shape))
 
 
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
 def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
-    learner = tiny_learner(algo, ppo_epochs=2, ppo_minibatches=2)
-    state = learner.init(jax.random.key(0))
+    learner, hyper = tiny_learner(algo, ppo_epochs=2, ppo_minibatches=2)
+    state = learner.init(jax.random.key(0), hyper)
     step = jax.jit(learner.iteration)
     for _ in range(3):
         state, metrics = step(state)
@@ -228,22 +229,24 @@ def test_offset_only_evaluation_is_the_adaptation_without_its_step(algo, tiny_le
     # with alpha = 0 the adapted policy is theta + offset, and the offset-only episodes share
     # the post-adaptation noise: the returns agree to rounding (XLA may fuse the two programs'
     # arithmetic differently: at the lowest versions they differ in the last bit, 1e-7 relative)
-    learner = tiny_learner(algo, inner_lr_init=0.0, inner_lr_type="fixed")
-    params, _, _, _ = sampled_problem(learner)
+    learner, hyper = tiny_learner(algo, inner_lr_init=0.0, inner_lr_type="fixed")
+    params, _, _, _ = sampled_problem(learner, hyper)
     tasks = learner.env.heldout_tasks(3)
-    out = jax.jit(lambda p, k: learner.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
-    assert out["offset_returns"].shape == out["post_returns"].shape == (3, learner.config.rollouts_per_task)
+    evaluate = jax.jit(lambda p, h, k: learner.evaluate(p, h, tasks, k, offset_only=True))
+    out = evaluate(params, hyper, jax.random.key(4))
+    assert out["offset_returns"].shape == out["post_returns"].shape == (3, learner.spec.rollouts_per_task)
     np.testing.assert_allclose(out["offset_returns"], out["post_returns"], rtol=1e-6, atol=0)
     # with a step, the adapted policies differ per task and so do their returns
-    stepped = tiny_learner(algo, inner_lr_init=0.3, inner_lr_type="fixed")
-    out = jax.jit(lambda p, k: stepped.evaluate(p, tasks, k, offset_only=True))(params, jax.random.key(4))
+    stepped, stepped_hyper = tiny_learner(algo, inner_lr_init=0.3, inner_lr_type="fixed")
+    assert stepped == learner  # alpha is data: the same learner, another fixed step size
+    out = evaluate(params, stepped_hyper, jax.random.key(4))
     assert not np.allclose(out["offset_returns"], out["post_returns"])
     # and the offset itself matters: theta alone (the pre-adaptation policy) scores otherwise
     assert not np.allclose(out["offset_returns"], out["pre_returns"])
 
 
 def test_offset_only_returns_need_an_offset(tiny_learner):
-    learner = tiny_learner("maml-laf")
-    params = learner.init_params(jax.random.key(0))
-    out = learner.evaluate(params, learner.env.heldout_tasks(2), jax.random.key(1), offset_only=True)
+    learner, hyper = tiny_learner("maml-laf")
+    params = learner.init_params(jax.random.key(0), hyper)
+    out = learner.evaluate(params, hyper, learner.env.heldout_tasks(2), jax.random.key(1), offset_only=True)
     assert set(out) == {"pre_returns", "post_returns"}

@@ -86,7 +86,7 @@ def test_evaluation_half_widths_take_each_held_out_task_as_one_sample(uninterrup
     row = make_evaluator(learner)(jax.tree_util.tree_map(lambda x: x[None], result.state))[0]
     # training's evaluation is the held-out evaluation under the one key rule
     key = heldout_key(EVAL_SEED, int(result.state.iteration))
-    out = jax.device_get(heldout_program(learner, 3)(result.state.params, key))
+    out = jax.device_get(heldout_program(learner, 3)(result.state.params, result.state.hyperparams, key))
     for name, returns in (("eval_pre_return", out["pre_returns"]), ("eval_post_return", out["post_returns"])):
         assert returns.shape == (3, 5)  # [eval_tasks, rollouts_per_task]
         task_means = np.asarray(returns, np.float64).mean(axis=1)

@@ -17,6 +17,7 @@ from norml import run_dir
 from norml.cli import main
 from norml.errors import NonFiniteError
 from norml.learner import MetaLearner
+from norml.learner.meta_learner import call_phase
 from norml.presets import resolve_config
 from norml.training import checkpoint, programs, train
 
@@ -26,8 +27,8 @@ def poison_at_iteration_13(monkeypatch):
     """The outer loss and the parameters turn NaN in iteration 13 (as a diverging run would)."""
     real = MetaLearner.iteration
 
-    def poisoned(self, state):
-        new_state, metrics = real(self, state)
+    def poisoned(self, state, run=call_phase):
+        new_state, metrics = real(self, state, run)
         hit = state.iteration + 1 == 13
         metrics = {**metrics, "outer_loss": jnp.where(hit, jnp.nan, metrics["outer_loss"])}
         metrics["parameters_finite"] = metrics["parameters_finite"] & ~hit

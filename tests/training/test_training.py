@@ -118,12 +118,13 @@ def test_training_program_calls_no_lapack_kernel(env, algo):
     # solves in plain JAX ops, so the lowered program has no LAPACK custom call.
     import jax
 
-    from norml.learner import MetaLearner
+    from norml.learner import Hyperparams, MetaLearner
     from norml.training.programs import make_chunk_runner
 
     config = resolve_config(env, algo, overrides={"num_tasks": 2, "rollouts_per_task": 2, "horizon": 5})
     learner = MetaLearner.from_config(config)
-    state = jax.vmap(learner.init)(jax.numpy.stack([jax.random.key(0), jax.random.key(1)]))
+    keys = jax.numpy.stack([jax.random.key(0), jax.random.key(1)])
+    state = jax.vmap(learner.init, in_axes=(0, None))(keys, Hyperparams.from_config(config))
     text = make_chunk_runner(learner, state).lower(state, 1).as_text()
     assert "func.func" in text and "lapack" not in text.lower()
 

@@ -1,12 +1,17 @@
-"""Hyperparameters as traced inputs: configs that differ only in beta, alpha and the initial
-log-std share one compiled program, and each run still trains with its own values."""
+"""A config split into the learner's spec, the traced hyperparameters and host-only fields:
+configs that differ only in beta, alpha, the initial log-std or the seed build one learner and
+share one compiled program, and each run still trains with its own values."""
+
+from dataclasses import fields
 
 import jax
 import numpy as np
 import pytest
 from jax import monitoring
 
-from norml.learner import HYPERPARAMETERS, MetaLearner
+from norml.config import TrainConfig
+from norml.learner import Hyperparams, LearnerSpec, MetaLearner
+from norml.learner.spec import RUN_FIELDS
 from norml.sweep.space import SWEPT
 from norml.training import programs
 from norml.training.train import train
@@ -28,27 +33,53 @@ def compiles_during(fn):
     return out, len(_compiles) - before
 
 
+def test_every_config_field_is_in_exactly_one_group():
+    groups = [{f.name for f in fields(LearnerSpec)}, set(Hyperparams._fields), set(RUN_FIELDS)]
+    assert len(RUN_FIELDS) == len(groups[2])
+    names = [f.name for f in fields(TrainConfig)]
+    assert {name: sum(name in g for g in groups) for name in names} == dict.fromkeys(names, 1)
+    assert set().union(*groups) == set(names)  # and no group names a field TrainConfig lacks
+
+
 def test_the_swept_fields_are_the_traced_ones():
-    assert SWEPT == HYPERPARAMETERS
+    assert Hyperparams._fields == SWEPT
 
 
-def test_structure_forgets_exactly_the_hyperparameters(small_config):
-    a, b = (MetaLearner.from_config(small_config(TINY, h)) for h in (A, B))
-    assert a != b and a.structure() == b.structure() and hash(a.structure()) == hash(b.structure())
-    assert all(np.isnan(getattr(a.structure().config, name)) for name in HYPERPARAMETERS)
+def test_configs_differing_in_hyperparameters_or_the_seed_build_one_learner(small_config):
+    a, b = (MetaLearner.from_config(small_config(TINY, h, seed=s)) for h, s in ((A, 0), (B, 7)))
+    assert a == b and hash(a) == hash(b)
     other = MetaLearner.from_config(small_config(TINY, A, num_tasks=8))
-    assert other.structure() != a.structure()  # a structural field is kept
+    assert other != a  # a field of the spec makes another learner
 
 
 def test_configs_differing_in_hyperparameters_share_every_program(small_config):
     train(small_config(TINY, A))  # compiles (or finds) init, the chunk and the evaluation
-    result, compiled = compiles_during(lambda: train(small_config(TINY, B)))
+    result, compiled = compiles_during(lambda: train(small_config(TINY, B, seed=3)))
     assert compiled == 0
     first = result.metrics[0]  # the parameters before the first update: B's own values
     assert first["log_std"] == pytest.approx(B["log_std_init"])
     assert first["inner_lr_norm"] == pytest.approx(B["inner_lr_init"])  # norml's fixed alpha
     _, compiled = compiles_during(lambda: train(small_config(TINY, A, num_tasks=8)))
-    assert compiled > 0  # another structure is another program
+    assert compiled > 0  # another spec is another program
+
+
+def test_the_iteration_is_traced_once_for_every_hyperparameter_and_seed(small_config, monkeypatch):
+    traces = []
+    real = MetaLearner.sample_train
+
+    def counted(self, params, tasks, key):
+        traces.append(self.spec.num_tasks)  # runs while jax traces, never in the compiled program
+        return real(self, params, tasks, key)
+
+    monkeypatch.setattr(MetaLearner, "sample_train", counted)
+    train(small_config(TINY, A, eval_every=0))
+    assert len(traces) >= 1
+    first = len(traces)
+    train(small_config(TINY, B, eval_every=0, seed=5))
+    train(small_config(TINY, A, eval_every=0, seed=9, log_std_init=-2.0))
+    assert len(traces) == first
+    train(small_config(TINY, A, eval_every=0, num_tasks=2))
+    assert len(traces) > first and traces[-1] == 2
 
 
 @pytest.mark.parametrize("beta", [2e-3, 5e-2])
@@ -56,7 +87,7 @@ def test_adams_first_step_moves_the_parameters_by_the_traced_rate(small_config, 
     """Adam's first step is beta * g / (|g| + eps) per element: the largest move is beta."""
     config = small_config(TINY, A, outer_lr=beta, iterations=1, iterations_per_call=1, eval_every=0)
     learner = MetaLearner.from_config(config)
-    state = programs.init_states(learner, [0])
+    state = programs.init_states(learner, Hyperparams.from_config(config), [0])
     runner = programs.make_chunk_runner(learner, state)
     after, _ = runner(state, 1)
     moves = jax.tree_util.tree_map(
