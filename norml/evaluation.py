@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 
     import jax
 
-    from norml.learner import MetaLearner
+    from norml.learner import Hyperparams, MetaLearner
 
 __all__ = [
     "EVAL_SEED",
@@ -82,30 +82,31 @@ def heldout_evaluation(
     adapt_steps: int = 1,
     deterministic: bool = False,
     offset_only: bool = False,
-) -> Callable[..., dict]:
-    """The held-out evaluation, not jitted: `evaluate(params, key, bound=None)` -> `learner.evaluate`'s
-    episode returns [tasks, E] on the env's first `num_tasks` held-out tasks (default: the config's
+) -> Callable[[dict, Hyperparams, jax.Array], dict]:
+    """The held-out evaluation, not jitted: `evaluate(params, hyper, key)` -> `learner.evaluate`'s
+    episode returns [tasks, E] on the env's first `num_tasks` held-out tasks (default: the spec's
     eval_tasks); K, E, adapt_steps, deterministic and offset_only as `MetaLearner.evaluate` takes them.
 
-    `bound`: `learner` reading traced hyperparameters inside a caller's program (training's); the
-    tasks are drawn here, outside any program, so every caller scores the same tasks' bits."""
-    tasks = learner.env.heldout_tasks(num_tasks or learner.config.eval_tasks)
+    Training traces it inside its own program; the tasks are drawn here, outside any program, so
+    every caller scores the same tasks' bits."""
+    tasks = learner.env.heldout_tasks(num_tasks or learner.spec.eval_tasks)
 
-    def evaluate(params, key, bound: MetaLearner | None = None):
-        return (learner if bound is None else bound).evaluate(
-            params, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
+    def evaluate(params, hyper, key):
+        return learner.evaluate(
+            params, hyper, tasks, key, adapt_rollouts, score_episodes, adapt_steps, deterministic, offset_only
         )
 
     return evaluate
 
 
-def heldout_program(learner: MetaLearner, *options: Any, **keyword_options: Any) -> Callable[[dict, jax.Array], dict]:
-    """`heldout_evaluation(learner, *options, **keyword_options)`, jitted: (params, key) -> episode
-    returns [tasks, E]."""
+def heldout_program(
+    learner: MetaLearner, *options: Any, **keyword_options: Any
+) -> Callable[[dict, Hyperparams, jax.Array], dict]:
+    """`heldout_evaluation(learner, *options, **keyword_options)`, jitted: (params, hyper, key) ->
+    episode returns [tasks, E]."""
     import jax
 
-    evaluate = heldout_evaluation(learner, *options, **keyword_options)
-    return jax.jit(lambda params, key: evaluate(params, key))
+    return jax.jit(heldout_evaluation(learner, *options, **keyword_options))
 
 
 def evaluate_run(
@@ -140,7 +141,7 @@ def evaluate_run(
     rows = []
     for k in adapt_rollouts:
         program = heldout_program(learner, n, k, e, adapt_steps, deterministic, offset_only=True)
-        out = jax.device_get(program(state.params, heldout_key(seed, k)))
+        out = jax.device_get(program(state.params, state.hyperparams, heldout_key(seed, k)))
         pre, pre_hw = per_task_mean_and_ci(out["pre_returns"])
         post, post_hw = per_task_mean_and_ci(out["post_returns"])
         rows.append(
@@ -230,8 +231,8 @@ def cross_task_run(
     e = score_episodes or config.rollouts_per_task
     tasks = learner.env.heldout_tasks(n)
     data_key, score_key = heldout_key(seed, k), heldout_key(seed, SCORE_STREAM)
-    program = jax.jit(lambda p, dk, sk: learner.cross_task(p, tasks, dk, sk, k, e, deterministic))
-    out = jax.device_get(program(state.params, data_key, score_key))
+    program = jax.jit(lambda p, h, dk, sk: learner.cross_task(p, h, tasks, dk, sk, k, e, deterministic))
+    out = jax.device_get(program(state.params, state.hyperparams, data_key, score_key))
     matrix = _means(out["cross"])
     post = [matrix[i][i] for i in range(n)]
     offset = _means(out["offset"]) if "offset" in out else None

@@ -52,7 +52,8 @@ def small_config():
 
 @pytest.fixture
 def fresh_programs():
-    """The compiled programs kept per learner structure, forgotten before and after the test.
+    """The compiled programs kept per learner (spec, env, algorithm, networks), forgotten before
+    and after the test.
 
     Tests share those programs across the session (most train the same few small structures).
     A test that patches traced code (a poisoned iteration) or counts compilations takes this

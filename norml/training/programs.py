@@ -7,8 +7,8 @@ unbatched program). With a mesh (norml.parallel) it is a `shard_map` over the (s
 axes: each device runs its runs' iterations on its slice of the tasks, the learner averages
 over the task axis, and the metrics come back whole.
 
-The training loop's calls into the learner (`structure`, `hyperparameters`, `bind`, `init`,
-`iteration`, and the held-out evaluation through norml.evaluation) are all in this module;
+The training loop's calls into the learner (`init`, `iteration`, and the held-out evaluation
+through norml.evaluation) are all in this module;
 checkpoint.py (restoring a state) and profile.py (timing the phases) make their own.
 """
 
@@ -28,7 +28,7 @@ from norml import parallel
 from norml.config import TrainConfig
 from norml.errors import ConfigError
 from norml.evaluation import EVAL_SEED, heldout_evaluation, heldout_key
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.parallel import SEEDS, TASKS
 from norml.statistics import per_task_mean_and_ci
 
@@ -69,10 +69,12 @@ def shared_learner(configs: Sequence[TrainConfig]) -> MetaLearner:
 
     ConfigError naming the first config that differs in anything else.
     """
-    learner = MetaLearner.from_config(configs[0])
+    first = configs[0]
+    learner = MetaLearner.from_config(first)
     for index, config in enumerate(configs[1:], 1):
-        same_seed = config.replace(seed=configs[0].seed)  # the seed is the state's key, not the program's
-        if MetaLearner.from_config(same_seed).structure() != learner.structure():
+        # the seed is the state's key and the hyperparameters are its data, not the program's
+        same = config.replace(seed=first.seed, **{name: getattr(first, name) for name in Hyperparams._fields})
+        if same != first:
             raise ConfigError(
                 f"config {index} differs from config 0 in more than its seed and hyperparameters: "
                 "runs trained together share one program"
@@ -98,15 +100,15 @@ def make_chunk_runner(
     the state's leading runs axis (`over_runs`). With `mesh`, the state is sharded over that
     axis (`norml.parallel.place`) and the metrics come back replicated.
 
-    Kept per `learner.structure()`: runs that differ only in hyperparameters (the state's
-    traced `hyperparams` and initial parameters) share one program.
+    Kept per learner (its spec, env, algorithm and networks): runs that differ only in
+    hyperparameters (the state's traced `hyperparams` and initial parameters) share one program.
     """
-    return _chunk_runner(learner.structure(), int(state.iteration.shape[0]), mesh)
+    return _chunk_runner(learner, int(state.iteration.shape[0]), mesh)
 
 
 @functools.lru_cache(maxsize=16)
 def _chunk_runner(learner: MetaLearner, num_runs: int, mesh: Mesh | None) -> Callable[[TrainState, int], tuple]:
-    chunk = learner.config.iterations_per_call
+    chunk = learner.spec.iterations_per_call
 
     def chunk_loop(learner: MetaLearner, num_runs: int) -> Callable:
         def run(state, n):
@@ -145,7 +147,7 @@ def _evaluation_program(learner: MetaLearner, num_runs: int, mesh: Mesh | None) 
 
         def run(params, hyperparams, iteration):
             def one(p, h):
-                return evaluate(p, heldout_key(EVAL_SEED, iteration), evaluator.bind(h))  # the fixed alpha adapts
+                return evaluate(p, h, heldout_key(EVAL_SEED, iteration))  # the run's fixed alpha adapts
 
             return over_runs(one, runs)(params, hyperparams)
 
@@ -165,9 +167,9 @@ def make_evaluator(learner: MetaLearner, num_runs: int = 1, mesh: Mesh | None = 
     """A jitted held-out evaluation: mean returns and 95 % CI half-widths before/after adaptation.
 
     `evaluate(state, iteration=None)` takes a state with a leading runs axis; returns one dict
-    per run (every run sees the same tasks). Kept per `learner.structure()`.
+    per run (every run sees the same tasks). Kept per learner.
     """
-    run = _evaluation_program(learner.structure(), num_runs, mesh)
+    run = _evaluation_program(learner, num_runs, mesh)
 
     def evaluate(state: TrainState, iteration: int | None = None) -> list[dict]:
         """`iteration` (the iterations done; default: read from a one-device `state`) seeds the episodes."""
@@ -191,21 +193,22 @@ def make_evaluator(learner: MetaLearner, num_runs: int = 1, mesh: Mesh | None = 
     return evaluate
 
 
-def init_states(learner: MetaLearner, seeds: list[int], configs: Sequence[TrainConfig] | None = None) -> TrainState:
+def init_states(learner: MetaLearner, hyper: Hyperparams | Sequence[Hyperparams], seeds: list[int]) -> TrainState:
     """The initial states of `seeds`, stacked on a leading runs axis (one compile, not ~100 eager
     ops; one program for configs that differ only in hyperparameters).
 
-    `configs` (one per seed): each run's hyperparameters; None: `learner`'s for every run.
+    `hyper`: every run's hyperparameters (scalars), or one `Hyperparams` per seed.
     """
+    each = [hyper] * len(seeds) if isinstance(hyper, Hyperparams) else list(hyper)
+    if len(each) != len(seeds):
+        raise ValueError(f"{len(each)} hyperparameter sets for {len(seeds)} seeds")
     keys = jnp.stack([jax.random.key(s) for s in seeds])
-    learners = [MetaLearner.from_config(c) for c in configs] if configs is not None else [learner] * len(seeds)
-    hyperparams = tree_map(lambda *h: jnp.stack(h), *[each.hyperparameters() for each in learners])
-    return _init_program(learner.structure(), len(seeds))(keys, hyperparams)
+    return _init_program(learner, len(seeds))(keys, tree_map(lambda *h: jnp.stack(h), *each))
 
 
 @functools.lru_cache(maxsize=16)
 def _init_program(learner: MetaLearner, num_runs: int) -> Callable:
-    return jax.jit(over_runs(lambda key, h: learner.bind(h).init(key), num_runs))
+    return jax.jit(over_runs(learner.init, num_runs))
 
 
 def clear_programs() -> None:

@@ -30,7 +30,7 @@ from jax.sharding import Mesh, PartitionSpec
 from norml import parallel
 from norml.config import TrainConfig
 from norml.errors import ConfigError, NonFiniteError, Preempted, ProcessLost, ShardingError
-from norml.learner import MetaLearner, TrainState
+from norml.learner import Hyperparams, MetaLearner, TrainState
 from norml.run_dir import RunDir, RunDirError, available
 from norml.training import checkpoint
 from norml.training.loggers import make_loggers
@@ -187,7 +187,7 @@ def _train_chunks(
     every run checkpoints the iteration reached and `Preempted` is raised (unless that was the
     last iteration).
     """
-    config, run = learner.config, logs[0].run
+    config, run = logs[0].config, logs[0].run  # the host-only fields agree across runs (shared_learner)
     if mesh is not None and config.profile_every > 0:
         raise ShardingError("profile_every times one device's program: profile with --devices 1")
     num_runs = len(logs)
@@ -249,7 +249,8 @@ def _initial_states(learner: MetaLearner, configs: list[TrainConfig], run: RunDi
     if run is None or not run.resume:
         if run is not None:
             run.start(configs)
-        return init_states(learner, [c.seed for c in configs], configs), [[] for _ in configs]
+        hypers = [Hyperparams.from_config(c) for c in configs]
+        return init_states(learner, hypers, [c.seed for c in configs]), [[] for _ in configs]
     states, kept = [], []
     for index, config in enumerate(configs):
         state, _ = checkpoint.load(run.checkpoint_to_resume(index), config)

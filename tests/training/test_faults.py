@@ -16,7 +16,8 @@ import pytest
 from norml import run_dir
 from norml.cli import main
 from norml.errors import NonFiniteError
-from norml.learner import MetaLearner
+from norml.learner import Hyperparams, MetaLearner
+from norml.learner.meta_learner import call_phase
 from norml.presets import resolve_config
 from norml.training import checkpoint, programs, train
 
@@ -25,8 +26,8 @@ def poison(iteration: int):
     """MetaLearner.iteration with the outer loss and the parameters' finiteness turned NaN in `iteration`."""
     real = MetaLearner.iteration
 
-    def poisoned(self, state):
-        new_state, metrics = real(self, state)
+    def poisoned(self, state, run=call_phase):
+        new_state, metrics = real(self, state, run)
         hit = state.iteration + 1 == iteration
         metrics = {**metrics, "outer_loss": jnp.where(hit, jnp.nan, metrics["outer_loss"])}
         metrics["parameters_finite"] = metrics["parameters_finite"] & ~hit
@@ -49,13 +50,16 @@ def test_a_patch_of_traced_code_needs_fresh_programs(monkeypatch, fresh_programs
     """Why the poisoning tests take fresh_programs: a program compiled before a patch is kept per
     learner structure and goes on running the unpatched code (shown on the initial-state program,
     the cheapest of those kept; the chunk and evaluation programs are kept alike)."""
-    learner = MetaLearner.from_config(small_config(num_tasks=2, rollouts_per_task=2))
-    assert programs.init_states(learner, [0]).iteration.tolist() == [0]
+    config = small_config(num_tasks=2, rollouts_per_task=2)
+    learner, hyper = MetaLearner.from_config(config), Hyperparams.from_config(config)
+    assert programs.init_states(learner, hyper, [0]).iteration.tolist() == [0]
     real = MetaLearner.init
-    monkeypatch.setattr(MetaLearner, "init", lambda self, key: real(self, key)._replace(iteration=jnp.int32(7)))
-    assert programs.init_states(learner, [0]).iteration.tolist() == [0]  # the kept program
+    monkeypatch.setattr(
+        MetaLearner, "init", lambda self, key, hyper: real(self, key, hyper)._replace(iteration=jnp.int32(7))
+    )
+    assert programs.init_states(learner, hyper, [0]).iteration.tolist() == [0]  # the kept program
     programs.clear_programs()
-    assert programs.init_states(learner, [0]).iteration.tolist() == [7]
+    assert programs.init_states(learner, hyper, [0]).iteration.tolist() == [7]
 
 
 def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13, small_config):
