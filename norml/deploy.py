@@ -100,10 +100,12 @@ class AdaptedPolicy:
 
     @property
     def observation_size(self) -> int:
+        """The env's observation size `obs`."""
         return self.learner.env.observation_size
 
     @property
     def action_size(self) -> int:
+        """The env's action size `act`."""
         return self.learner.env.action_size
 
     @property
@@ -459,6 +461,7 @@ class Agent:
 
     @property
     def algorithm(self) -> str:
+        """The training algorithm's name (config `algo`, e.g. "norml")."""
         return self.config.algo
 
     @property
@@ -508,6 +511,7 @@ class Agent:
 
 
 def is_policy_dir(path: str | Path) -> bool:
+    """True when `path` is an adapted-policy directory (it holds policy.json)."""
     return (Path(path) / POLICY_META).is_file()
 
 

@@ -63,6 +63,7 @@ class Preempted(BaseException):
 
     @property
     def exit_code(self) -> int:
+        """128 + the signal's number: what `norml train` exits with."""
         return 128 + self.signum
 
     def __str__(self) -> str:

@@ -151,6 +151,7 @@ class AdvantageNetwork:
 
     @property
     def input_size(self) -> int:
+        """The width of `features`: 2 * obs + act, plus obs * act for "delta_products"."""
         products = self.observation_size * self.action_size if self.inputs == "delta_products" else 0
         return 2 * self.observation_size + self.action_size + products
 

@@ -1,5 +1,6 @@
 """The package around the code: its public API, a light import, one version, shipped type hints."""
 
+import ast
 import importlib.metadata
 import subprocess
 import sys
@@ -72,3 +73,76 @@ def test_ci_runs_exactly_the_readme_test_command():
     assert commands[1] in ci, "the README's test command must be a line of .ci/run"
     # pytest exits 5 when it collects no test, and set -e makes that fail the run
     assert "set -euo pipefail" in ci
+
+
+def _docstring_offenders(root: Path) -> list[str]:
+    """Takes the repository root; returns `path:line name` for each module, public name or docs page gap."""
+    sources = {p: ast.parse(p.read_text()) for p in sorted((root / "norml").rglob("*.py"))}
+    classes: dict[str, list[ast.ClassDef]] = {}
+    for tree in sources.values():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef):
+                classes.setdefault(node.name, []).append(node)
+
+    def base_names(cls: ast.ClassDef) -> list[str]:
+        names = []
+        for base in cls.bases:
+            base = base.value if isinstance(base, ast.Subscript) else base
+            if isinstance(base, ast.Name):
+                names.append(base.id)
+            elif isinstance(base, ast.Attribute):
+                names.append(base.attr)
+        return names
+
+    def documented_in_a_base(cls: ast.ClassDef, name: str, seen: set[str]) -> bool:
+        for base in base_names(cls):
+            if base in seen:
+                continue
+            seen.add(base)
+            for parent in classes.get(base, []):
+                methods = [n for n in parent.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+                if any(m.name == name and ast.get_docstring(m) for m in methods):
+                    return True
+                if documented_in_a_base(parent, name, seen):
+                    return True
+        return False
+
+    def exempt(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> bool:
+        decorators = [ast.unparse(d) for d in fn.decorator_list]
+        return any(d in ("overload", "typing.overload") or d.endswith((".setter", ".deleter")) for d in decorators)
+
+    pages = "\n".join(p.read_text() for p in sorted((root / "docs" / "api").glob("*.md")))
+    referenced = {line.split(":::", 1)[1].strip() for line in pages.splitlines() if line.startswith(":::")}
+    offenders = []
+    for path, tree in sources.items():
+        rel = path.relative_to(root)
+        parts = rel.with_suffix("").parts
+        if parts[:2] == ("norml", "cli") or parts[-1] == "__main__":
+            continue
+        module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        if ast.get_docstring(tree) is None:
+            offenders.append(f"{rel}:1 module {module}")
+        if module not in referenced:
+            offenders.append(f"{rel}:1 ::: {module} (no docs/api page)")
+        for node in tree.body:
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                continue
+            if node.name.startswith("_"):
+                continue
+            is_class = isinstance(node, ast.ClassDef)
+            if ast.get_docstring(node) is None and (is_class or not exempt(node)):
+                offenders.append(f"{rel}:{node.lineno} {node.name}")
+            if not is_class:
+                continue
+            for sub in node.body:
+                if not isinstance(sub, (ast.FunctionDef, ast.AsyncFunctionDef)) or sub.name.startswith("_"):
+                    continue
+                if ast.get_docstring(sub) or exempt(sub) or documented_in_a_base(node, sub.name, set()):
+                    continue
+                offenders.append(f"{rel}:{sub.lineno} {node.name}.{sub.name}")
+    return offenders
+
+
+def test_every_public_name_of_norml_has_a_docstring_and_every_module_a_reference_page():
+    offenders = _docstring_offenders(Path(__file__).resolve().parents[1])
+    assert not offenders, "missing docstrings or docs/api pages:\n" + "\n".join(offenders)

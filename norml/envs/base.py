@@ -79,22 +79,27 @@ class DelegatingEnv(Env):
 
     @property
     def inner(self) -> Env:
+        """The env this one is built around."""
         raise NotImplementedError
 
     @property
     def observation_size(self) -> int:  # type: ignore[override]
+        """The inner env's observation size."""
         return self.inner.observation_size
 
     @property
     def action_size(self) -> int:  # type: ignore[override]
+        """The inner env's action size."""
         return self.inner.action_size
 
     @property
     def horizon(self) -> int:  # type: ignore[override]
+        """The inner env's episode length H."""
         return self.inner.horizon
 
     @property
     def discount(self) -> float:  # type: ignore[override]
+        """The inner env's discount."""
         return self.inner.discount
 
     def normalize_observation(self, observation: Array) -> Array:

@@ -138,14 +138,17 @@ class HalfCheetahMotorEnv(PerturbedEnv):
 
     @property
     def backend(self):
+        """The robot's backend object (MujocoBatchBackend or MjxBackend)."""
         return self.robot.backend  # type: ignore[attr-defined]
 
     @property
     def backend_name(self) -> str:
+        """The robot's resolved backend name ("mujoco-batch" or "mjx")."""
         return self.robot.backend_name  # type: ignore[attr-defined]
 
     @property
     def threads(self) -> int:
+        """The robot's backend threads setting."""
         return self.robot.threads  # type: ignore[attr-defined]
 
     def __repr__(self) -> str:

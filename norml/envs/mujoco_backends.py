@@ -37,17 +37,20 @@ class ModelSpec(Protocol):
     """What a backend needs of a robot description (see `norml.envs.mujoco_robot.RobotSpec`)."""
 
     @property
-    def name(self) -> str: ...
+    def name(self) -> str:
+        """The robot's name."""
 
     @property
-    def frame_skip(self) -> int: ...
+    def frame_skip(self) -> int:
+        """Physics steps per env step."""
 
     @property
     def fields(self) -> tuple[str, ...]:
         """MjData fields returned after each step (and at reset by `forward`)."""
 
     @property
-    def rne_post_constraint(self) -> bool: ...
+    def rne_post_constraint(self) -> bool:
+        """Whether mj_rnePostConstraint runs before `fields` are read, as in Gymnasium's MuJoCo envs."""
 
     def load_model(self) -> Any:
         """The compiled MjModel."""
@@ -163,6 +166,7 @@ class MujocoBatchBackend:
 
     @functools.cached_property
     def model(self):
+        """The compiled MjModel, loaded on first use; sets `nq`, `nv`, `nu` and `dt`."""
         model = self.spec.load_model()
         for key, value in (("nq", model.nq), ("nv", model.nv), ("nu", model.nu)):
             object.__setattr__(self, key, value)
@@ -171,6 +175,7 @@ class MujocoBatchBackend:
 
     @functools.cached_property
     def layout(self) -> _Layout:
+        """Where the carried state sits in an mjSTATE_INTEGRATION row of `model`."""
         import mujoco
 
         model = self.model

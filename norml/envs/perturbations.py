@@ -62,6 +62,7 @@ class Perturbation(abc.ABC):
 
     @property
     def changes_actions(self) -> bool:
+        """True when the perturbation overrides `action` (changes the robot's commands)."""
         return type(self).action is not Perturbation.action
 
 
@@ -337,6 +338,7 @@ class Compose(Perturbation):
 
     @property
     def changes_actions(self) -> bool:
+        """True when any part changes actions."""
         return any(p.changes_actions for p in self.parts)
 
 
@@ -356,6 +358,7 @@ class PerturbedEnv(DelegatingEnv):
 
     @property
     def inner(self) -> Env:
+        """The robot, unperturbed."""
         return self.robot
 
     def sample_tasks(self, key, num_tasks):

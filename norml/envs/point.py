@@ -56,10 +56,12 @@ class PointMassEnv(Robot):
 
     @property
     def name(self) -> str:  # type: ignore[override]
+        """The family's name: "point-mass-sparse" or "point-mass-shaped"."""
         return "point-mass-sparse" if self.sparse else "point-mass-shaped"
 
     @property
     def horizon(self) -> int:  # type: ignore[override]
+        """100 steps when sparse, 10 when shaped."""
         return 100 if self.sparse else 10
 
     def reset(self, key, task):

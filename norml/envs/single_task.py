@@ -34,10 +34,12 @@ class SingleTaskEnv(DelegatingEnv):
 
     @property
     def inner(self) -> Env:
+        """The family."""
         return self.family
 
     @property
     def name(self) -> str:  # type: ignore[override]
+        """The family's name."""
         return self.family.name
 
     def task(self):

@@ -72,6 +72,7 @@ def read_figure_data(folder: str | Path, name: str) -> dict | None:
 
 
 def prepare_out(out: str | Path) -> Path:
+    """The output directory `out` as a Path; FiguresError when it cannot be a writable directory."""
     out = Path(out)
     problem = writable_dir_problem(out, "--out")
     if problem:
@@ -112,6 +113,7 @@ def summary_lines(
 
 
 def skipped_lines(skipped: list[str]) -> list[str]:
+    """report.md's Skipped section, one item per line of `skipped`; no lines when it is empty."""
     return ["## Skipped", ""] + [f"- {line}" for line in skipped] + [""] if skipped else []
 
 
@@ -153,6 +155,8 @@ def _band_cells(low: list | None, high: list | None, j: int) -> list[str]:
 
 
 def learning_curve_lines(data: dict, name: str) -> list[str]:
+    """The section of learning-curve figure `name` from its `data`: per algorithm, the mean
+    return and its 95 % band per iteration."""
     lines = _heading(data, name)
     for algo, d in data["algorithms"].items():
         where = (
@@ -173,6 +177,8 @@ def learning_curve_lines(data: dict, name: str) -> list[str]:
 
 
 def advantage_lines(data: dict, name: str) -> list[str]:
+    """The section of advantage figure `name` from its `data`: per run, A_psi at four angles
+    and its extremes per checkpoint."""
     lines = _heading(data, name, _ADVANTAGE_ABOUT)
     header = ["iteration"] + [f"A at {a} deg" for a in (0, 90, 180, 270)]
     header += ["argmax (deg)", "A(0 deg) - A(180 deg)", "min", "max"]
@@ -197,6 +203,8 @@ def advantage_lines(data: dict, name: str) -> list[str]:
 
 
 def trajectory_lines(data: dict, name: str) -> list[str]:
+    """The section of trajectory figure `name` from its `data`: per run and policy, the mean
+    return, the mean final distance to the goal and the spread of final positions."""
     lines = _heading(data, name, _TRAJECTORIES_ABOUT)
     lines += _missing_lines(TRAJECTORY_ALGOS, {d["algo"] for d in data["runs"]}, "that row is missing")
     rows = [
@@ -217,6 +225,8 @@ def trajectory_lines(data: dict, name: str) -> list[str]:
 
 
 def pitch_lines(data: dict, name: str) -> list[str]:
+    """The section of pitch figure `name` from its `data`: per run, the pitch's step count,
+    mean, std and percentiles, and the mean return."""
     lines = _heading(data, name, _PITCH_ABOUT, compressed=PITCH_COMPRESSED)
     lines += _missing_lines(PITCH_ALGOS, data["algorithms"], "one distribution only")
     lines += markdown_table(
@@ -239,6 +249,8 @@ def pitch_lines(data: dict, name: str) -> list[str]:
 
 
 def rollout_count_lines(data: dict, name: str) -> list[str]:
+    """The section of rollout-count figure `name` from its `data`: per algorithm and K, the
+    pre- and post-update means and the post-update 95 % band."""
     lines = _heading(data, name, _ROLLOUT_COUNTS_ABOUT)
     lines += _missing_lines(ROLLOUT_COUNT_ALGOS, data["algorithms"], "one curve only")
     for algo, d in data["algorithms"].items():

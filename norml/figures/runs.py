@@ -39,14 +39,17 @@ class Run:
 
     @property
     def env(self) -> str:
+        """The config's env name."""
         return self.config.env
 
     @property
     def algo(self) -> str:
+        """The config's algorithm."""
         return self.config.algo
 
     @property
     def seed(self) -> int:
+        """The config's seed."""
         return self.config.seed
 
     @property
@@ -57,6 +60,7 @@ class Run:
 
     @property
     def label(self) -> str:
+        """`<group> seed <seed>`, how figures name the run."""
         return f"{self.group} seed {self.seed}"
 
 

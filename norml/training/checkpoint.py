@@ -149,6 +149,8 @@ def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int 
 
 
 def read_meta(checkpoint: Path) -> dict[str, Any]:
+    """The meta.json dict of checkpoint directory `checkpoint`; CheckpointError when it is
+    unreadable or of another format version."""
     try:
         meta = json.loads((checkpoint / "meta.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -163,6 +165,7 @@ def read_meta(checkpoint: Path) -> dict[str, Any]:
 
 
 def config_of(meta: dict[str, Any]) -> TrainConfig:
+    """The TrainConfig in checkpoint metadata `meta`; CheckpointError when it is missing or invalid."""
     try:
         return TrainConfig.from_dict(meta["config"])
     except (KeyError, ValueError) as exc:

@@ -39,6 +39,7 @@ class TensorBoardLogger:
         self.writer = SummaryWriter(str(run_dir / "tensorboard"), flush_secs=30)
 
     def log(self, row: dict) -> None:
+        """Write the numeric scalars of metrics `row` and its env_steps at step `row["iteration"]`."""
         step = row["iteration"]
         for key, value in row.items():
             if key not in _NOT_SCALARS and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -46,6 +47,7 @@ class TensorBoardLogger:
         self.writer.add_scalar("speed/env_steps", row["env_steps"], step)
 
     def close(self) -> None:
+        """Flush and close the event files."""
         self.writer.close()
 
 
@@ -81,13 +83,17 @@ class WandbLogger:
         )
 
     def log(self, row: dict) -> None:
+        """Send metrics `row` to the W&B run at step `row["iteration"]`."""
         self.run.log({_GROUPS.get(k, k): v for k, v in row.items() if k != "iteration"}, step=row["iteration"])
 
     def close(self) -> None:
+        """Finish the W&B run."""
         self.run.finish()
 
 
 def make_loggers(run_dir: Path | None, config: TrainConfig) -> list[TensorBoardLogger | WandbLogger]:
+    """The loggers `config` asks for (`tensorboard`, `wandb_project`) writing in `run_dir`;
+    none when `run_dir` is None."""
     if run_dir is None:
         return []
     loggers: list[TensorBoardLogger | WandbLogger] = []

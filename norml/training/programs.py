@@ -39,6 +39,7 @@ tree_map = jax.tree_util.tree_map
 
 
 def compiler_options() -> dict | None:
+    """XLA compiler options for the training program: COMPILER_OPTIONS on CPU, None elsewhere."""
     return COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
 
 

@@ -59,6 +59,9 @@ def _first_nonfinite(rows: list[dict]) -> tuple[int, str] | None:
 
 @dataclass
 class TrainResult:
+    """What `train` gives for one config: its run directory (None in memory), the final
+    TrainState, the metrics rows, and the compile and wall seconds."""
+
     out_dir: Path | None
     state: TrainState
     metrics: list[dict] = field(default_factory=list)
