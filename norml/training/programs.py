@@ -57,6 +57,7 @@ def over_runs(fn: Callable, num_runs: int, in_axes: tuple | int = 0) -> Callable
     if num_runs > 1:
         return jax.vmap(fn, in_axes=in_axes)
 
+    @functools.wraps(fn)  # the program keeps fn's name (jit_run in the compilation cache)
     def single(*args):
         axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
         squeezed = [a if axis is None else tree_map(lambda x: x[0], a) for a, axis in zip(args, axes, strict=True)]

@@ -90,8 +90,8 @@ def test_trials_of_other_hyperparameters_train_together_each_with_its_own(small_
     fast, slow = small_config(fields, outer_lr=2e-2), small_config(fields, outer_lr=1e-4, log_std_init=-1.0)
     together = train([fast, slow])
     for alone, result in zip((train(fast), train(slow)), together, strict=True):
-        assert {k: float(v) for k, v in result.state.hyperparams.items()} == {
-            k: float(v) for k, v in alone.state.hyperparams.items()
+        assert {k: float(v) for k, v in result.state.hyperparams._asdict().items()} == {
+            k: float(v) for k, v in alone.state.hyperparams._asdict().items()
         }
         # iteration 2 samples with the parameters after each run's own first step (float32 rounding
         # of the vmapped program apart; later gradients and iterations amplify it through Adam's steps)
