@@ -65,19 +65,3 @@ def fresh_programs():
     programs.clear_programs()
     yield
     programs.clear_programs()
-
-
-@pytest.fixture(scope="session")
-def script_module():
-    """script_module(NAME): scripts/NAME.py imported as a module (the scripts are no package)."""
-    import importlib.util
-    from pathlib import Path
-
-    def load(name: str):
-        path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-
-    return load
