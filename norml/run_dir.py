@@ -12,10 +12,16 @@ can only cut the last line; a last line that is not valid JSON ends the rows, th
 it stand. Any other line that is not a JSON row with an integer "iteration" is damage and an
 error, unless it lies past `upto` (rows after a resume's checkpoint are dropped and redone).
 
+Checkpoint rules: a checkpoint directory is written under a temporary name, flushed, then
+renamed, and only then does `latest` move (`write_checkpoint`): a crash at any moment leaves the
+previous checkpoint intact and current, and so does a failed write (a full disk), reported as a
+RunDirError. The newest `keep` checkpoints are kept.
+
 Training, figures, experiments, the command line and deploy read and write run directories
-through this module; checkpoint.py owns the bytes of a checkpoint (save/load of states). A
-training holds its directory through `RunDir`: checked and locked once, resumed, its
-config.json and metrics.jsonl written, a multi-seed run's seed_<s>/ children aligned.
+through this module: it owns a checkpoint's files (their names, their publication, their
+lookup), norml.training.checkpoint their bytes (encoding and loading a state). A training holds
+its directory through `RunDir`: checked and locked once, resumed, its config.json,
+metrics.jsonl and checkpoints written, a multi-seed run's seed_<s>/ children aligned.
 """
 
 from __future__ import annotations
@@ -26,16 +32,24 @@ import importlib.metadata
 import json
 import os
 import platform
+import shutil
 import sys
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import norml
 from norml.config import TrainConfig
 from norml.errors import NormlError
-from norml.fsutil import read_json, writable_dir_problem, write_bytes_atomic, write_text_atomic
+from norml.fsutil import (
+    read_json,
+    writable_dir_problem,
+    write_bytes_atomic,
+    write_bytes_synced,
+    write_dir_atomic,
+    write_text_atomic,
+)
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -326,6 +340,40 @@ def reached(path: str | Path) -> int | None:
     return steps[-1] if steps else None
 
 
+# a checkpoint's files are written through this name (the fault tests replace it to crash or slow a write)
+write_file = write_bytes_synced
+
+
+def write_checkpoint(path: str | Path, iteration: int, files: Mapping[str, bytes], keep: int = 3) -> Path:
+    """Publish the checkpoint of `iteration` (`files`: name -> contents, CHECKPOINT_FILES) in run
+    directory `path`: written atomically, then `latest` pointed at it; the newest `keep` are kept.
+
+    A re-run of the same iteration (after a resume) replaces its checkpoint whole. RunDirError,
+    naming the directory and the reason ("no space left on device"), if it cannot be written;
+    `latest` and the checkpoints there were before are then as they were. Returns the directory.
+    """
+    root = checkpoints_dir(path)
+    root.mkdir(parents=True, exist_ok=True)
+    final = step_dir(path, iteration)
+    before = (root / LATEST).read_text().strip() if has_checkpoint(path) else None
+    try:
+        write_dir_atomic(final, files, write_file)
+        try:
+            set_latest(path, final.name)
+        except OSError:
+            if before != final.name:  # published nowhere: not left to be counted as a checkpoint
+                shutil.rmtree(final, ignore_errors=True)
+            raise
+    except OSError as exc:  # a full disk, say: what was current stays current
+        kept = f"the previous checkpoint ({before}) stays current" if before else "there is no checkpoint yet"
+        raise RunDirError(
+            f"cannot write the checkpoint of iteration {iteration} in {str(root)!r}: {os_reason(exc)}; {kept}"
+        ) from None
+    for old in sorted(p for p in root.glob(STEP_PREFIX + "*") if p.is_dir())[:-keep] if keep > 0 else []:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
 # ---------------------------------------------------------------------------------- seeds
 def seed_dir(out_dir: str | Path, seed: int) -> Path:
     """The run directory of `seed` in a multi-seed run."""
@@ -442,3 +490,10 @@ class RunDir:
         """Append `rows` to entry `index`'s metrics.jsonl (the writer only)."""
         if self.writer:
             append_metrics(self.dirs[index], rows)
+
+    def save_checkpoint(self, index: int, iteration: int, files: Mapping[str, bytes], keep: int = 3) -> Path | None:
+        """Publish entry `index`'s checkpoint of `iteration` (`write_checkpoint`; the writer only):
+        its directory, None in a process that only reads."""
+        if not self.writer:
+            return None
+        return write_checkpoint(self.dirs[index], iteration, files, keep)

@@ -148,6 +148,75 @@ def test_latest_iteration_and_checkpoint_dirs(tmp_path):
         run_dir.checkpoint_dir(tmp_path / "a_file")
 
 
+def _checkpoint_files(iteration):
+    return {"arrays.npz": b"arrays of %d" % iteration, "meta.json": b'{"iteration": %d}' % iteration}
+
+
+def _names(path):
+    return sorted(p.name for p in run_dir.checkpoints_dir(path).iterdir())
+
+
+def test_write_checkpoint_publishes_moves_latest_and_prunes(tmp_path):
+    for i in (10, 20, 30):
+        step = run_dir.write_checkpoint(tmp_path, i, _checkpoint_files(i), keep=2)
+        assert step == run_dir.step_dir(tmp_path, i) == run_dir.checkpoint_dir(tmp_path)
+        assert {p.name: p.read_bytes() for p in step.iterdir()} == _checkpoint_files(i)
+    assert _names(tmp_path) == ["latest", "step_000020", "step_000030"]  # the newest 2, nothing temporary
+    assert run_dir.available(tmp_path) == [20, 30] and run_dir.reached(tmp_path) == 30
+    # a re-run of an iteration (after a resume) replaces its checkpoint whole
+    again = run_dir.write_checkpoint(tmp_path, 30, {"meta.json": b"{}", "arrays.npz": b"new"}, keep=2)
+    assert {p.name: p.read_bytes() for p in again.iterdir()} == {"meta.json": b"{}", "arrays.npz": b"new"}
+    run_dir.write_checkpoint(tmp_path, 40, _checkpoint_files(40), keep=0)  # keep <= 0: nothing pruned
+    assert run_dir.available(tmp_path) == [20, 30, 40]
+
+
+def test_a_failed_checkpoint_write_publishes_nothing_and_keeps_latest(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    real_write = run_dir.write_file
+
+    def full_disk(path, data):
+        if path.name == "meta.json":
+            real_write(path, data[: len(data) // 2])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        real_write(path, data)
+
+    monkeypatch.setattr(run_dir, "write_file", full_disk)
+    with pytest.raises(RunDirError, match=r"iteration 10 in .*: no space left on device; there is no checkpoint yet"):
+        run_dir.write_checkpoint(tmp_path, 10, _checkpoint_files(10))
+    assert _names(tmp_path) == [] and not run_dir.has_checkpoint(tmp_path)
+    monkeypatch.setattr(run_dir, "write_file", real_write)
+    run_dir.write_checkpoint(tmp_path, 10, _checkpoint_files(10))
+    monkeypatch.setattr(run_dir, "write_file", full_disk)
+    stays = r"iteration 20 in .*: no space left on device; the previous checkpoint \(step_000010\) stays current"
+    with pytest.raises(RunDirError, match=stays):
+        run_dir.write_checkpoint(tmp_path, 20, _checkpoint_files(20))
+    assert _names(tmp_path) == ["latest", "step_000010"] and run_dir.checkpoint_dir(tmp_path).name == "step_000010"
+    # the pointer cannot move: the checkpoint written for it is not left to count as one
+    monkeypatch.setattr(run_dir, "write_file", real_write)
+
+    def no_pointer(path, step):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(run_dir, "set_latest", no_pointer)
+    with pytest.raises(RunDirError, match=stays):
+        run_dir.write_checkpoint(tmp_path, 20, _checkpoint_files(20))
+    assert _names(tmp_path) == ["latest", "step_000010"] and run_dir.available(tmp_path) == [10]
+
+
+def test_a_run_dir_writes_each_entrys_checkpoint_in_the_writer_only(tmp_path):
+    run = run_dir.RunDir(tmp_path / "run", [0, 1])
+    with run.held():
+        assert run.save_checkpoint(1, 5, _checkpoint_files(5), keep=1) == run_dir.step_dir(run.dirs[1], 5)
+        run.save_checkpoint(1, 6, _checkpoint_files(6), keep=1)
+    assert not run_dir.checkpoints_dir(run.dirs[0]).exists() and run_dir.available(run.dirs[1]) == [6]
+    reader = run_dir.RunDir(tmp_path / "other")
+    with reader.held(writer=False):
+        assert reader.save_checkpoint(0, 5, _checkpoint_files(5)) is None
+    assert not (tmp_path / "other").exists()
+
+
 # ---------------------------------------------------------------------------------- seeds
 def test_seed_discovery(tmp_path):
     assert run_dir.seed_dir(tmp_path, 3) == tmp_path / "seed_3"

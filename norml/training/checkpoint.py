@@ -1,13 +1,12 @@
-"""Checkpoints of the full training state: arrays in .npz, everything else in JSON.
+"""The bytes of a checkpoint of the full training state: arrays in .npz, everything else in JSON.
 
-Layout of a run directory's `checkpoints/` (its names and lookup are norml.run_dir's):
-    step_000010/arrays.npz   every leaf of TrainState (params, Adam state, RNG key data), by path
-    step_000010/meta.json    iteration, config, package version, leaf shapes/dtypes, sha256 of arrays
-    latest                   the name of the newest complete checkpoint (replaced atomically)
+The files of one checkpoint directory `checkpoints/step_000010/`:
+    arrays.npz   every leaf of TrainState (params, Adam state, RNG key data), by path
+    meta.json    iteration, config, package version, leaf shapes/dtypes, sha256 of arrays
 
-A checkpoint directory is written under a temporary name, flushed, then renamed, and only then
-does `latest` move: a crash at any moment leaves the previous checkpoint intact and current, and
-so does a failed write (a full disk), which `save` reports as a RunDirError.
+`encode_checkpoint` gives their contents; norml.run_dir owns the directory: its names, the
+atomic write that publishes it and moves `latest` (`write_checkpoint`, `RunDir.save_checkpoint`)
+and the lookup of the one to read (`checkpoint_dir`).
 Reading never unpickles (`allow_pickle=False`) and checks the hash, the version, the env, the
 algorithm and every leaf's path, shape and dtype against the state the config builds.
 """
@@ -17,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -26,28 +24,17 @@ import numpy as np
 
 import norml
 from norml.config import TrainConfig
-from norml.fsutil import write_bytes_synced, write_dir_atomic
 from norml.learner import Hyperparams, MetaLearner, TrainState
-from norml.run_dir import (
-    LATEST,
-    STEP_PREFIX,
-    CheckpointError,
-    RunDirError,
-    checkpoints_dir,
-    has_checkpoint,
-    os_reason,
-    set_latest,
-    step_dir,
-)
+from norml.run_dir import CheckpointError
 
 __all__ = [
     "FORMAT_VERSION",
     "config_of",
     "decode_tree",
+    "encode_checkpoint",
     "encode_tree",
     "load",
     "read_meta",
-    "save",
 ]
 
 FORMAT_VERSION = 1
@@ -104,48 +91,20 @@ def decode_tree(payload: bytes, sha256: str | None, template, where: str, error:
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-# a checkpoint's files are written through this name (the fault tests replace it to crash or slow a save)
-write_file = write_bytes_synced
-
-
-def save(run_dir: str | Path, state: TrainState, config: TrainConfig, keep: int = 3) -> Path:
-    """Write the checkpoint of `state` atomically and point `latest` at it; keep the newest `keep`.
-
-    RunDirError, naming the directory and the reason ("no space left on device"), if it cannot
-    be written; `latest` and the checkpoints there were before are then as they were.
-    """
-    root = checkpoints_dir(run_dir)
-    root.mkdir(parents=True, exist_ok=True)
-    iteration = int(state.iteration)
+def encode_checkpoint(state: TrainState, config: TrainConfig) -> dict[str, bytes]:
+    """The files of the checkpoint of `state` (name -> contents: arrays.npz and meta.json), for
+    norml.run_dir.write_checkpoint to publish."""
     # hyperparams are the config's (in meta.json), not state to restore: stored as a tree without leaves
     stored = state._replace(key=jax.random.key_data(state.key), hyperparams={})  # type: ignore[arg-type]
     payload, record = encode_tree(stored)
     meta = {
         "format_version": FORMAT_VERSION,
         "norml_version": norml.__version__,
-        "iteration": iteration,
+        "iteration": int(state.iteration),
         "config": config.to_dict(),
         **record,
     }
-    final = step_dir(run_dir, iteration)
-    before = (root / LATEST).read_text().strip() if has_checkpoint(run_dir) else None
-    try:
-        # a re-run of the same step (after a resume) replaces it whole
-        write_dir_atomic(final, {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}, write_file)
-        try:
-            set_latest(run_dir, final.name)
-        except OSError:
-            if before != final.name:  # published nowhere: not left to be counted as a checkpoint
-                shutil.rmtree(final, ignore_errors=True)
-            raise
-    except OSError as exc:  # a full disk, say: what was current stays current
-        kept = f"the previous checkpoint ({before}) stays current" if before else "there is no checkpoint yet"
-        raise RunDirError(
-            f"cannot write the checkpoint of iteration {iteration} in {str(root)!r}: {os_reason(exc)}; {kept}"
-        ) from None
-    for old in sorted(p for p in root.glob(STEP_PREFIX + "*") if p.is_dir())[:-keep] if keep > 0 else []:
-        shutil.rmtree(old, ignore_errors=True)
-    return final
+    return {"arrays.npz": payload, "meta.json": json.dumps(meta, indent=1).encode()}
 
 
 def read_meta(checkpoint: Path) -> dict[str, Any]:

@@ -115,11 +115,10 @@ class _RunLog:
 
     def checkpoint(self, state: TrainState, now: bool = False) -> None:
         """Checkpoint at checkpoint_every boundaries and the end, or `now` (once per iteration)."""
-        done, c = int(state.iteration), self.config
+        run, done, c = self.run, int(state.iteration), self.config
         due = (c.checkpoint_every > 0 and done % c.checkpoint_every == 0) or done == c.iterations
-        writes = self.run is not None and self.run.writer
-        if writes and (due or now) and self.saved != done:
-            checkpoint.save(self.out, state, c, keep=c.keep_checkpoints)  # type: ignore[arg-type]
+        if run is not None and run.writer and (due or now) and self.saved != done:
+            run.save_checkpoint(self.index, done, checkpoint.encode_checkpoint(state, c), keep=c.keep_checkpoints)
             self.saved = done
 
     def close(self) -> None:

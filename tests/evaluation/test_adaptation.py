@@ -210,7 +210,7 @@ def _untrained_run(path, config):
     run_dir.write_config(path, config)
     run_dir.start_metrics(path)
     state = MetaLearner.from_config(config).init(jax.random.key(config.seed), Hyperparams.from_config(config))
-    checkpoint.save(path, state, config)
+    run_dir.write_checkpoint(path, int(state.iteration), checkpoint.encode_checkpoint(state, config))
 
 
 @pytest.fixture(scope="module")

@@ -123,8 +123,9 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
     _, full = uninterrupted
     out = tmp_path / "run"
     config = small_config(SMALL)
-    checkpoint.save(out, full.state._replace(iteration=full.state.iteration - 10), config)
-    real_write = checkpoint.write_file
+    earlier = full.state._replace(iteration=full.state.iteration - 10)
+    run_dir.write_checkpoint(out, int(earlier.iteration), checkpoint.encode_checkpoint(earlier, config))
+    real_write = run_dir.write_file
 
     def dying_write(path, data):
         if path.name == "meta.json":
@@ -132,10 +133,10 @@ def test_a_crash_while_saving_leaves_the_previous_checkpoint_current(
             raise Crash  # killed halfway through the second file
         real_write(path, data)
 
-    monkeypatch.setattr(checkpoint, "write_file", dying_write)
+    monkeypatch.setattr(run_dir, "write_file", dying_write)
     with pytest.raises(Crash):
-        checkpoint.save(out, full.state, config)
-    monkeypatch.setattr(checkpoint, "write_file", real_write)
+        run_dir.write_checkpoint(out, int(full.state.iteration), checkpoint.encode_checkpoint(full.state, config))
+    monkeypatch.setattr(run_dir, "write_file", real_write)
     assert run_dir.checkpoint_dir(out).name == "step_000020"
     assert run_dir.available(out) == [20]
     state, _ = checkpoint.load(run_dir.checkpoint_dir(out), config)

@@ -137,13 +137,13 @@ KILL_ARGS = [
 # the child: optionally slow down checkpoint writes so that a kill can land inside one
 CHILD = """
 import sys, time
-import norml.training.checkpoint as ckpt
+import norml.run_dir
 if sys.argv[1] == "slow-save":
-    write = ckpt.write_file
+    write = norml.run_dir.write_file
     def slow(path, data):
         write(path, data)
         time.sleep(0.5)
-    ckpt.write_file = slow
+    norml.run_dir.write_file = slow
 from norml.cli import main
 raise SystemExit(main(sys.argv[2:]))
 """

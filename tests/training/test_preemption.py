@@ -242,7 +242,7 @@ def test_disk_full_while_writing_a_checkpoint_leaves_the_previous_one_current(
 ):
     """Simulated: the files of the checkpoint at 20 fail with ENOSPC after half of their bytes."""
     out = tmp_path / "run"
-    write = checkpoint.write_file
+    write = run_dir.write_file
 
     def full_disk(path, data):
         if "step_000020" not in str(path):
@@ -250,7 +250,7 @@ def test_disk_full_while_writing_a_checkpoint_leaves_the_previous_one_current(
         write(path, data[: len(data) // 2])
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-    monkeypatch.setattr(checkpoint, "write_file", full_disk)
+    monkeypatch.setattr(run_dir, "write_file", full_disk)
     with pytest.raises(RunDirError) as caught:
         train(small_config(SMALL), out)
     message = str(caught.value)
