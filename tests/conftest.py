@@ -23,6 +23,14 @@ if _SESSION_CACHE_OWNER not in os.environ:
     os.environ[_SESSION_CACHE_OWNER] = tempfile.mkdtemp(prefix="norml-tests-jax-cache-")
     atexit.register(shutil.rmtree, os.environ[_SESSION_CACHE_OWNER], ignore_errors=True)
 os.environ[compilation_cache.DIRECTORY] = os.environ[_SESSION_CACHE_OWNER]
+# Tests compile at XLA's CPU -O0 (this process and every subprocess, which inherit it): the
+# suite spends most of its time compiling small programs that run for milliseconds, and -O0
+# compiles them ~30 % faster. Both sides of every comparison within the suite compile alike;
+# the tests against numbers recorded at norml's own level (the golden trainings, the cheetah's
+# reference rollout) run in a subprocess without this flag (the production_environment fixture).
+OPTIMIZATION_FLAG = "--xla_backend_optimization_level=0"
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {OPTIMIZATION_FLAG}".strip()
 _session_cache = compilation_cache.cache_dir()  # None: NORML_COMPILATION_CACHE=off
 if _session_cache is not None:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_session_cache)
@@ -48,6 +56,14 @@ def small_config():
         return resolve_config(env, algo, overrides=overrides)
 
     return make
+
+
+@pytest.fixture(scope="session")
+def production_environment() -> dict:
+    """This process's environment without the optimization level the test session compiles at:
+    for a subprocess that reproduces numbers recorded at norml's own level, bit for bit."""
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith("--xla_backend_optimization_level")]
+    return {**os.environ, "XLA_FLAGS": " ".join(flags)}
 
 
 @pytest.fixture

@@ -47,8 +47,7 @@ def free_port() -> int:
 def environment(x64: bool) -> dict:
     # the test session's compilation cache, as `norml train` uses its own: in a multi-process run
     # JAX lets process 0 alone write it, and a resume or a later run loads what an earlier compiled
-    env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
+    env = dict(os.environ)  # the session's XLA_FLAGS (its optimization level) included
     if x64:
         env["JAX_ENABLE_X64"] = "1"
     else:

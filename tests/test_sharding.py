@@ -23,7 +23,8 @@ CHECK = Path(__file__).with_name("sharding_check.py")
 
 
 def run_check(cases: list[str], x64: bool) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    # the session's flags (its optimization level) and two host devices
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"}
     if x64:
         env["JAX_ENABLE_X64"] = "1"
     else:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 from collections.abc import Callable, Sequence
 
 import jax
@@ -39,8 +40,14 @@ tree_map = jax.tree_util.tree_map
 
 
 def compiler_options() -> dict | None:
-    """XLA compiler options for the training program: COMPILER_OPTIONS on CPU, None elsewhere."""
-    return COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
+    """XLA compiler options for the training program: COMPILER_OPTIONS on CPU, None elsewhere.
+
+    An optimization level set in the environment's XLA_FLAGS (`--xla_backend_optimization_level=0`
+    compiles faster and runs slower) applies instead: None then.
+    """
+    if jax.default_backend() != "cpu" or "--xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    return COMPILER_OPTIONS
 
 
 def run_state(state: TrainState, index: int) -> TrainState:

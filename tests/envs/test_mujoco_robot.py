@@ -9,6 +9,7 @@ rewards agree within float32 rounding (1e-5).
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -36,14 +37,16 @@ FAMILIES = {
 }
 
 
-def test_cheetah_rollout_equals_the_pre_refactor_implementation():
-    sys.path.insert(0, str(Path(__file__).parent))
-    try:
-        from make_cheetah_reference import rollout
-    finally:
-        sys.path.remove(str(Path(__file__).parent))
-    reference = np.load(DATA / "cheetah_reference.npz")
-    now = rollout()
+def test_cheetah_rollout_equals_the_pre_refactor_implementation(tmp_path, production_environment):
+    # in a subprocess at norml's own optimization level, the reference's: 40 chaotic steps carry
+    # another level's rounding of the random actions far past the tolerance
+    script = Path(__file__).with_name("make_cheetah_reference.py")
+    out = tmp_path / "now.npz"
+    done = subprocess.run(
+        [sys.executable, str(script), str(out)], env=production_environment, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    reference, now = np.load(DATA / "cheetah_reference.npz"), np.load(out)
     np.testing.assert_array_equal(now["terminated"], reference["terminated"])
     for name in ("initial_observation", "observation", "reward", "pitch", "forward_velocity"):
         # float32 rounding: the control cost now sums the permuted actions

@@ -219,8 +219,11 @@ def experiment(tmp_path_factory, small_config):
     root = tmp_path_factory.mktemp("experiment")
     _untrained_run(root / "norml" / "seed_0", small_config(TINY, algo="norml"))
     _untrained_run(root / "dr" / "seed_0", small_config(TINY, algo="dr"))
-    for task in (0, 1):
-        _untrained_run(root / f"oracle-{task}" / "seed_0", small_config(TINY, algo="dr", single_task=task))
+    for task in (0, 1):  # seeds of their own: an oracle equal to DR would leave no gap to close
+        seed = 1 + task
+        _untrained_run(
+            root / f"oracle-{task}" / f"seed_{seed}", small_config(TINY, algo="dr", single_task=task, seed=seed)
+        )
     return root
 
 
@@ -234,7 +237,8 @@ def test_norml_eval_gives_the_matrix_and_the_bounds(experiment, tmp_path, capsys
     assert "specificity (mean diagonal - mean off-diagonal)" in text and "of the DR-to-oracle gap" in text
     report = json.loads(out.read_text())["cross_task"]
     bounds = report["bounds"]
-    oracle = [heldout_returns(experiment / f"oracle-{j}" / "seed_0", 2, 3)["returns"][j] for j in (0, 1)]
+    oracle = [heldout_returns(experiment / f"oracle-{j}" / f"seed_{1 + j}", 2, 3)["returns"][j] for j in (0, 1)]
+    assert bounds["oracle_return"] != bounds["dr_return"]
     assert bounds["oracle"] == pytest.approx(oracle)
     gap = (report["post_return"] - bounds["dr_return"]) / (bounds["oracle_return"] - bounds["dr_return"])
     assert bounds["gap_closed"] == pytest.approx(gap)
@@ -251,7 +255,7 @@ def test_the_adaptation_figure_reports_the_bounds(experiment, tmp_path):
     data = json.loads((tmp_path / "figures" / "adaptation_point-shaped.json").read_text())
     norml = data["algorithms"]["norml"]
     assert norml["bounds"] is not None and norml["summary"]["seeds"] == [0]
-    assert data["oracle_runs"] == ["oracle-0 seed 0", "oracle-1 seed 0"]
+    assert data["oracle_runs"] == ["oracle-0 seed 1", "oracle-1 seed 2"]
     assert "gap closed" in (tmp_path / "figures" / "report.md").read_text()
     assert len(norml["dr_returns"]) == 1  # the oracles are groups of their own, not DR's seeds
     groups = by_env(find_runs([experiment]))["point-shaped"]

@@ -20,11 +20,15 @@ returns. The cross-version check is therefore on what training is for, with tole
 norms within 0.2% on the first iteration (identical parameters, rounding only) and 5% after,
 PPO losses (~0 at ratio 1) within 1e-4. An API whose meaning changed between versions (an
 optimizer's defaults, a PRNG) moves these by far more.
+
+The trainings run in a subprocess at norml's own XLA optimization level: the rest of the test
+session compiles at -O0 (tests/conftest.py), whose rounding differs.
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -34,17 +38,28 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from golden_training import CASES, cpu_features, run_case  # noqa: E402
+from golden_training import CASES, cpu_features  # noqa: E402
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "golden_training.json").read_text())
 SAME_VERSIONS = GOLDEN["versions"] == {"jax": jax.__version__, "jaxlib": jaxlib.__version__}
 SAME_MACHINE = SAME_VERSIONS and GOLDEN.get("cpu") == cpu_features()
 
 
+@pytest.fixture(scope="module")
+def golden_runs(tmp_path_factory, production_environment) -> dict:
+    out = tmp_path_factory.mktemp("golden") / "golden_training.json"
+    script = Path(__file__).with_name("golden_training.py")
+    done = subprocess.run(
+        [sys.executable, str(script), str(out)], env=production_environment, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(out.read_text())["runs"]
+
+
+@pytest.mark.xdist_group("golden-training")  # one worker runs the module's one subprocess
 @pytest.mark.parametrize("case", [f"{env}/{algo}" for env, algo in CASES])
-def test_training_matches_the_recorded_run(case):
-    env, algo = case.split("/")
-    got, want = run_case(env, algo), GOLDEN["runs"][case]
+def test_training_matches_the_recorded_run(golden_runs, case):
+    got, want = golden_runs[case], GOLDEN["runs"][case]
     assert [sorted(row) for row in got["metrics"]] == [sorted(row) for row in want["metrics"]]
     if SAME_MACHINE:
         assert got["metrics"] == want["metrics"]
