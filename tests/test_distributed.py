@@ -2,9 +2,11 @@
 
 Each process is a `norml train` with --coordinator/--num-processes/--process-id and one CPU
 device, so the task axis (or, with two seeds, the seed axis) spans the two processes. In
-float64 the 2-process run must equal the 1-process run to 1e-9; in float32 they differ by the
-rounding the sharded sums bring (see test_sharding.py). Only process 0 writes. On this 2-core
-machine the collectives do not deadlock with jax 0.10.2's shard_map (no XLA setting needed).
+float64 the 2-process run must equal the 1-process run to 1e-9: that checks the math. The
+float32 agreement to rounding is test_sharding.py's (the same sharded program over two devices
+of one process), and the kill test below trains in float32 over two processes. Only process 0
+writes. On this 2-core machine the collectives do not deadlock with jax 0.10.2's shard_map (no
+XLA setting needed).
 A killed process makes the other one stop within a bounded time: exit 4 with an error that
 names the last checkpoint when its collective fails first, or JAX's abort ("another task
 died") when the coordination service notices first; `--resume` on both processes then
@@ -105,18 +107,6 @@ def test_two_processes_equal_one_in_float64(tmp_path, seeds):
     for run in runs:
         assert_rows_close(rows(tmp_path / "one" / run), rows(tmp_path / "two" / run), rel=1e-9)
         assert len(rows(tmp_path / "two" / run)) == 4  # written once: by process 0 alone
-
-
-@pytest.mark.slow
-def test_two_processes_agree_with_one_in_float32(tmp_path):
-    args = [*SMALL, "--iterations", "2"]
-    ((code, err),) = finish([norml([*args, "--out", str(tmp_path / "one")], env=environment(x64=False))])
-    assert code == 0, err[-2000:]
-    results = finish(processes([*args, "--out", str(tmp_path / "two")], x64=False))
-    assert [code for code, _ in results] == [0, 0]
-    one, two = rows(tmp_path / "one"), rows(tmp_path / "two")
-    assert math.isclose(one[0]["pre_return"], two[0]["pre_return"], rel_tol=1e-5)
-    assert math.isclose(one[0]["grad_norm"], two[0]["grad_norm"], rel_tol=1e-2)
 
 
 def wait_for_checkpoint(run: Path, iteration: int, timeout: float = 300) -> None:

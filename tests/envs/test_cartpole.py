@@ -229,28 +229,20 @@ def test_dynamics_is_gyms_update_order():
     assert out[0] == pytest.approx(0.02) and out[2] == pytest.approx(0.04)
 
 
-def _smoke(algo):
+@pytest.mark.parametrize("algo", ["norml", "dr", "maml", "maml-offset", "maml-laf"])
+def test_every_algorithms_cartpole_preset_builds_its_learner(algo):
+    """Each algorithm's preset on the cartpole resolves and gives a training state of the env's
+    sizes (shapes only: the golden trainings train norml and dr on it, and the learner is the
+    same for every env)."""
+    from norml.algorithms import ALGORITHMS
+    from norml.learner import Hyperparams, MetaLearner
     from norml.presets import resolve_config
-    from norml.training import train
 
-    config = resolve_config(
-        "cartpole-sensor",
-        algo,
-        overrides=dict(num_tasks=2, rollouts_per_task=2, horizon=50, iterations=2, iterations_per_call=2),
-    )
-    result = train(config)
-    assert len(result.metrics) == 2
-    for row in result.metrics:
-        for key in ("pre_return", "post_return", "outer_loss", "grad_norm"):
-            assert math.isfinite(row[key]), (algo, key, row)
-        assert 0 < row["pre_return"] <= 50 and 0 < row["post_return"] <= 50
-
-
-def test_train_smoke_norml():
-    _smoke("norml")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf"])
-def test_train_smoke_other_algorithms(algo):
-    _smoke(algo)
+    config = resolve_config("cartpole-sensor", algo)
+    learner = MetaLearner.from_config(config)
+    state = jax.eval_shape(learner.init, jax.random.key(0), Hyperparams.from_config(config))
+    env, algorithm = learner.env, ALGORITHMS[algo]
+    mean = jax.eval_shape(learner.policy.mean, state.params["policy"], jnp.zeros(env.observation_size))
+    assert mean.shape == (env.action_size,)
+    switches = {"offset": algorithm.offset, "inner_lr": algorithm.adapts, "advantage": algorithm.learned_advantage}
+    assert set(state.params) == {"policy", *(name for name, on in switches.items() if on)}

@@ -1,4 +1,4 @@
-"""render_mode="rgb_array" of every Gymnasium env, `norml rollout --video` and the film strips (Fig. 6c)."""
+"""render_mode="rgb_array" of every Gymnasium env and `norml rollout --video` (the film strips: tests/figures)."""
 
 import os
 
@@ -231,41 +231,3 @@ def test_writing_a_video_forks_nothing_so_jax_warns_of_no_deadlock(tmp_path):
                 video.append(frame)
     assert [str(w.message) for w in caught] == []
     assert read_video(tmp_path / "v.mp4").shape == (3, 34, 48, 3)  # padded to even sides (yuv420p)
-
-
-# ---------------------------------------------------------------------------- Fig. 6c
-CHEETAH_TINY = dict(
-    iterations=1,
-    iterations_per_call=1,
-    num_tasks=2,
-    rollouts_per_task=2,
-    eval_tasks=2,
-    eval_every=0,
-    checkpoint_every=1,
-    horizon=12,
-    policy_hidden=(8,),
-    advantage_hidden=(8,),
-)
-
-
-@pytest.mark.slow
-def test_film_strips_of_adapted_norml_and_dr_on_the_swapped_cheetah(tmp_path, small_config):
-    import json
-
-    from norml.figures import make_figures
-    from norml.figures.film import render_strip
-    from norml.training import train
-
-    for algo in ("norml", "dr"):
-        train(small_config(CHEETAH_TINY, env="halfcheetah-motor", algo=algo), tmp_path / "runs" / algo)
-    result = make_figures([tmp_path / "runs"], tmp_path / "figs", rollout_counts=(1,))
-    name = "film_strips_halfcheetah-motor"
-    assert {f"{name}.png", f"{name}.pdf", f"{name}.json"} <= set(result["figures"][name])
-    data = json.loads((tmp_path / "figs" / f"{name}.json").read_text())
-    assert set(data["algorithms"]) == {"norml", "dr"}
-    for d in data["algorithms"].values():
-        assert d["steps"][0] == 0 and d["steps"][-1] == d["episode_steps"] <= 12
-        assert np.asarray(d["qpos"]).shape == (len(d["steps"]), 9)
-    frames = render_strip(data["algorithms"]["norml"])
-    assert frames[0].shape == (240, 320, 3) and frames[0].std() > 20
-    assert "## Gait on the swapped task, film strips" in (tmp_path / "figs" / "report.md").read_text()

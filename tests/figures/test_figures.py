@@ -11,7 +11,6 @@ from norml import run_dir
 from norml.cli import main
 from norml.figures import FiguresError, find_runs, learning_curve_data, make_figures, read_figure_data
 from norml.learner import MetaLearner
-from norml.presets import resolve_config
 from norml.statistics import bootstrap_band, interquartile_mean, interquartile_mean_ci, probability_of_improvement
 from norml.training import checkpoint, train
 
@@ -297,13 +296,27 @@ def test_rollout_counts_norml_against_maml(runs, tmp_path, small_config):
     assert "no maml-laf run with checkpoints" in (out / "report.md").read_text()
 
 
+CHEETAH_TINY = dict(
+    iterations=1,
+    iterations_per_call=1,
+    num_tasks=2,
+    rollouts_per_task=2,
+    eval_tasks=2,
+    eval_every=0,
+    checkpoint_every=1,
+    horizon=12,
+    policy_hidden=(8,),
+    advantage_hidden=(8,),
+)
+
+
 @pytest.mark.slow
-def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
-    tiny = dict(
-        iterations=2, num_tasks=2, rollouts_per_task=2, horizon=20, eval_every=0, eval_tasks=2, checkpoint_every=0
-    )
+def test_cheetah_figures_pitch_and_film_strips_of_norml_against_dr(tmp_path, small_config):
+    """Fig. 6b's pitch distribution and Fig. 6c's film strips, from one norml and one dr run."""
+    from norml.figures.film import render_strip
+
     for algo in ("norml", "dr"):
-        train(resolve_config("halfcheetah-motor", algo, overrides=tiny), tmp_path / "runs" / algo)
+        train(small_config(CHEETAH_TINY, env="halfcheetah-motor", algo=algo), tmp_path / "runs" / algo)
     out = tmp_path / "figs"
     result = make_figures([tmp_path / "runs"], out, rollout_counts=(1,))
     assert {"learning_curves_halfcheetah-motor", "pitch_halfcheetah-motor"} <= set(result["figures"])
@@ -313,10 +326,21 @@ def test_cheetah_pitch_distribution_fine_tuned_norml_against_dr(tmp_path):
     assert set(data["algorithms"]) == {"norml", "dr"}
     for d in data["algorithms"].values():
         pitch = np.asarray(d["pitch"])
-        assert 0 < len(pitch) <= 2 * 2 * 20  # valid steps of eval_tasks x rollouts x horizon
+        assert 0 < len(pitch) <= 2 * 2 * 12  # valid steps of eval_tasks x rollouts x horizon
         assert d["mean"] == pytest.approx(pitch.mean()) and sum(d["histogram"]) == len(pitch)
     # the learning curve falls back to the training post_return: these runs never evaluated
     assert not load(out, "learning_curves_halfcheetah-motor")["algorithms"]["norml"]["held_out"]
+
+    name = "film_strips_halfcheetah-motor"
+    assert {f"{name}.png", f"{name}.pdf", f"{name}.json"} <= set(result["figures"][name])
+    strips = load(out, name)
+    assert set(strips["algorithms"]) == {"norml", "dr"}
+    for d in strips["algorithms"].values():
+        assert d["steps"][0] == 0 and d["steps"][-1] == d["episode_steps"] <= 12
+        assert np.asarray(d["qpos"]).shape == (len(d["steps"]), 9)
+    frames = render_strip(strips["algorithms"]["norml"])
+    assert frames[0].shape == (240, 320, 3) and frames[0].std() > 20
+    assert "## Gait on the swapped task, film strips" in (out / "report.md").read_text()
 
 
 def test_every_figure_spec_has_a_unique_name_and_a_known_env_kind():

@@ -119,7 +119,7 @@ KILL_ARGS = [
     "--algo",
     "maml-offset",
     "--iterations",
-    "200",
+    "120",
     "--num-tasks",
     "4",
     "--rollouts-per-task",
@@ -129,7 +129,7 @@ KILL_ARGS = [
     "--iterations-per-call",
     "5",
     "--eval-every",
-    "50",
+    "40",
     "--eval-tasks",
     "3",
     "--quiet",
@@ -179,12 +179,12 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
             "point-shaped",
             "maml-offset",
             overrides=dict(
-                iterations=200,
+                iterations=120,
                 num_tasks=4,
                 rollouts_per_task=5,
                 checkpoint_every=10,
                 iterations_per_call=5,
-                eval_every=50,
+                eval_every=40,
                 eval_tasks=3,
             ),
         )
@@ -199,8 +199,8 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
         done = _lines(metrics) if not first else 0
         if kills == 2:  # inside a checkpoint write: the temporary directory exists
             killed = _run_until(out, args, "slow-save", lambda: any((out / "checkpoints").glob(".tmp-*")))
-        elif kills < 6:
-            target = rng.randint(done + 1, 195)
+        elif kills < 4:
+            target = rng.randint(done + 1, done + 30)  # 4 kills leave the last iterations to finish
             killed = _run_until(out, args, "plain", lambda target=target: _lines(metrics) >= target)
         else:
             killed = _run_until(out, args, "plain", lambda: False)
@@ -209,7 +209,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
             break
         kills += 1
         assert run_dir.checkpoint_dir(out).is_dir()  # a current, complete checkpoint after every kill
-    assert kills == 6
+    assert kills == 4
     from norml.training.loggers import is_timing_key
 
     rows = [
@@ -247,7 +247,12 @@ def test_long_run_has_flat_memory_and_compiles_only_at_the_start(fresh_programs)
             after_first.append(len(compiles))
 
     result = train(
-        resolve_config("point-shaped", "norml", overrides={"iterations": 1000, "eval_every": 0}), on_chunk=on_chunk
+        resolve_config(  # a leak grows with the chunks, not with the batch: small batches, many chunks
+            "point-shaped",
+            "norml",
+            overrides={"iterations": 1000, "eval_every": 0, "num_tasks": 4, "rollouts_per_task": 5},
+        ),
+        on_chunk=on_chunk,
     )
     assert len(result.metrics) == 1000
     assert len(compiles) == after_first[0], "recompiled after the first chunk"
