@@ -8,6 +8,7 @@ from norml.config import ConfigError
 TINY = dict(num_tasks=2, rollouts_per_task=2, eval_every=0, checkpoint_every=0, iterations=3, iterations_per_call=2)
 
 
+@pytest.mark.slow
 def test_progress_is_called_after_every_chunk_with_increasing_iterations():
     calls = []
     result = norml.train("point-shaped", "norml", progress=lambda *a: calls.append(a), **TINY)
@@ -16,6 +17,7 @@ def test_progress_is_called_after_every_chunk_with_increasing_iterations():
     assert calls[-1][2] == result.metrics[-1]
 
 
+@pytest.mark.slow
 def test_progress_over_seeds_averages_their_latest_rows(capsys):
     calls, chunks = [], []
     results = norml.train(
@@ -27,6 +29,7 @@ def test_progress_over_seeds_averages_their_latest_rows(capsys):
     assert capsys.readouterr().err == ""  # a callable replaces the bar
 
 
+@pytest.mark.slow
 def test_progress_true_draws_a_text_bar_on_stderr(capsys):
     norml.train("point-shaped", "maml", progress=True, **TINY)
     captured = capsys.readouterr()

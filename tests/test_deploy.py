@@ -60,6 +60,7 @@ def assert_trees_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 @RUN_DIR_GROUP
 def test_adapting_from_recorded_transitions_reproduces_training_exactly(run_dir):
     agent = norml.load(run_dir)

@@ -94,6 +94,7 @@ def assert_rows_close(a: list[dict], b: list[dict], rel: float) -> None:
                 assert math.isclose(x[key], y[key], rel_tol=rel, abs_tol=rel), (key, x["iteration"], x[key], y[key])
 
 
+@pytest.mark.slow
 @FLOAT64_GROUP
 @pytest.mark.parametrize("seeds", [None, "0-1"], ids=["tasks-over-processes", "seeds-over-processes"])
 def test_two_processes_equal_one_in_float64(tmp_path, seeds):
@@ -145,6 +146,7 @@ def test_a_killed_process_stops_the_other_and_the_run_resumes(tmp_path):
     assert [r["iteration"] for r in rows(run)] == list(range(1, end + 1))  # each iteration once
 
 
+@pytest.mark.slow
 @FLOAT64_GROUP
 def test_sigterm_to_one_process_checkpoints_both_and_the_resume_is_exact(tmp_path):
     """SLURM may signal one task first: every process stops after the same chunk (exit 143)."""

@@ -60,6 +60,7 @@ def test_custom_env_registration_carries_the_tuned_defaults(monkeypatch):
     assert resolve_config(ENV, "dr").inner_lr_init == 0.0  # dr's own rule still wins over the env's defaults
 
 
+@pytest.mark.slow
 def test_cli_trains_the_custom_env_by_module_name(tmp_path):
     out = tmp_path / "run"
     run("-m", "norml.cli", "train", "--env", ENV, "--algo", "norml", "--iterations", "3", "--out", str(out), "--quiet")
@@ -69,6 +70,7 @@ def test_cli_trains_the_custom_env_by_module_name(tmp_path):
     assert [r["iteration"] for r in rows] == [1, 2, 3] and "eval_post_return" in rows[-1]
 
 
+@pytest.mark.slow
 def test_train_custom_env_example(run_example, tmp_path):
     stdout = run_example("train_custom_env", "--quick", "--out", str(tmp_path / "run"))
     assert "iteration    3: held-out return before adaptation" in stdout

@@ -62,6 +62,7 @@ def toy_module(tmp_path, monkeypatch):
     return "toy_ext_envs:toy-cart"
 
 
+@pytest.mark.slow
 def test_a_user_env_trains_evaluates_adapts_rolls_out_and_draws(toy_module, tmp_path, capsys):
     run = tmp_path / "run"
     fields = ["--iterations", "4", "--eval-every", "2", "--eval-tasks", "2", "--checkpoint-every", "2"]

@@ -56,6 +56,7 @@ def assert_rows_close(rows_1: list[list[dict]], rows_2: list[list[dict]], rel: f
                     assert math.isclose(a[key], b[key], rel_tol=rel, abs_tol=rel), (key, a["iteration"], a[key], b[key])
 
 
+@pytest.mark.slow
 @FLOAT64_GROUP
 @pytest.mark.parametrize("case", ["point", "minibatches", "seeds"])
 def test_float64_sharded_training_equals_one_device(float64_runs, case):
@@ -65,6 +66,7 @@ def test_float64_sharded_training_equals_one_device(float64_runs, case):
     assert run["param_diff"] < 1e-9
 
 
+@pytest.mark.slow
 @FLOAT64_GROUP
 def test_seed_axis_trains_each_seed_as_alone(float64_runs):
     """Two seeds over two devices: one seed per device, and the seeds still differ."""
@@ -72,6 +74,7 @@ def test_seed_axis_trains_each_seed_as_alone(float64_runs):
     assert rows[0][0]["pre_return"] != rows[1][0]["pre_return"]
 
 
+@pytest.mark.slow
 def test_float32_sharded_training_agrees_to_rounding():
     run = run_check(["point"], x64=False)["point"]
     one, two = run["devices_1"][0], run["devices_2"][0]

@@ -16,6 +16,7 @@ def run_cli(args, capsys):
     return code, out, err
 
 
+@pytest.mark.slow
 def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, _ = run_cli(
@@ -53,6 +54,7 @@ def test_train_writes_resolved_config_and_metrics(tmp_path, capsys):
     assert f"held-out pre {final['eval_pre_return']:.4f}, post {final['eval_post_return']:.4f}" in stdout
 
 
+@pytest.mark.slow
 def test_config_file_then_command_line_overrides(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("num_tasks = 2\nrollouts_per_task = 2\npolicy_hidden = [8]\nouter_lr = 0.5\n")
@@ -148,6 +150,7 @@ def test_bad_config_files_are_refused(tmp_path, capsys):
     assert code == 2 and "cannot read config file" in err
 
 
+@pytest.mark.slow
 def test_network_variants_overlay_the_preset(tmp_path, capsys):
     out = tmp_path / "run"
     code, _, err = run_cli(

@@ -179,6 +179,7 @@ def test_finished_episodes_are_absorbing_and_not_simulated(batch_env):
 UNOPTIMIZED = {"xla_backend_optimization_level": 0}
 
 
+@pytest.mark.slow
 def test_mjx_backend_agrees_with_mujoco_batch_over_a_short_horizon(batch_env):
     pytest.importorskip("mujoco.mjx")
     mjx_env = hc.HalfCheetahMotorEnv("mjx")
@@ -297,6 +298,7 @@ def test_raw_batch_throughput_runs():
     assert hc.raw_batch_throughput(num_envs=4, steps=5, threads=1) > 0
 
 
+@pytest.mark.slow
 def test_training_iterations_run_through_the_callback():
     from norml.presets import resolve_config
     from norml.training import train

@@ -37,6 +37,7 @@ FAMILIES = {
 }
 
 
+@pytest.mark.slow
 def test_cheetah_rollout_equals_the_pre_refactor_implementation(tmp_path, production_environment):
     # in a subprocess at norml's own optimization level, the reference's: 40 chaotic steps carry
     # another level's rounding of the random actions far past the tolerance
@@ -212,6 +213,7 @@ def test_robots_are_cheap_hashable_and_do_not_import_mujoco():
 UNOPTIMIZED = {"xla_backend_optimization_level": 0}
 
 
+@pytest.mark.slow
 def test_mjx_backend_agrees_with_mujoco_batch_on_the_hopper_over_a_short_horizon():
     pytest.importorskip("mujoco.mjx")
     n, steps = 2, 10

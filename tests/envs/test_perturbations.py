@@ -114,6 +114,7 @@ def test_compose_applies_in_order_and_draws_independent_parts():
     assert combo.changes_actions and not Compose((ObservationBias(0, 1.0),)).changes_actions
 
 
+@pytest.mark.slow
 def test_families_are_hashable_values_and_train():
     a = perturb(PointMassEnv(), ActuatorGain(2, flip=0.5), "pm-gain", heldout_seed=3)
     b = perturb(PointMassEnv(), ActuatorGain(2, flip=0.5), "pm-gain", heldout_seed=3)

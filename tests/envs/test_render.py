@@ -153,6 +153,7 @@ def read_video(path) -> np.ndarray:
         return np.stack(list(iio.imiter(path)))
 
 
+@pytest.mark.slow
 @POINT_RUN_GROUP
 def test_rollout_video_writes_every_frame_of_every_episode_as_a_readable_mp4(point_run, tmp_path, capsys):
     import warnings

@@ -44,6 +44,7 @@ def test_specificity_is_mean_diagonal_minus_mean_off_diagonal():
         specificity([[1.0, 2.0]])
 
 
+@pytest.mark.slow
 def test_a_trained_norml_adapts_to_the_task_it_saw_and_dr_does_not():
     norml = cross_task_run(FIG3A / "norml" / "seed_0", deterministic=True)
     matrix = np.asarray(norml["matrix"])
@@ -227,6 +228,7 @@ def experiment(tmp_path_factory, small_config):
     return root
 
 
+@pytest.mark.slow
 def test_norml_eval_gives_the_matrix_and_the_bounds(experiment, tmp_path, capsys):
     from norml.cli import main
 
@@ -246,6 +248,7 @@ def test_norml_eval_gives_the_matrix_and_the_bounds(experiment, tmp_path, capsys
     assert "--bounds needs --cross-task" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_adaptation_figure_reports_the_bounds(experiment, tmp_path):
     from norml.figures import find_runs, make_figures
     from norml.figures.runs import by_env

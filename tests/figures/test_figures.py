@@ -57,6 +57,7 @@ def metrics(path):
     return [json.loads(line) for line in (path / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_every_supported_figure_is_drawn_and_the_rest_is_explained(figs):
     for name in ("learning_curves", "advantage", "trajectories", "rollout_counts"):
@@ -77,6 +78,7 @@ def eval_rows(path):
     return {r["iteration"]: r["eval_post_return"] for r in metrics(path) if "eval_post_return" in r}
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_rows(runs, figs):
     data = load(figs, "learning_curves_point-shaped")
@@ -95,6 +97,7 @@ def test_learning_curves_are_the_mean_and_bootstrap_band_over_seeds_of_the_eval_
     assert set(data["algorithms"]) == {"norml", "maml-laf"}
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, tmp_path, small_config):
     config = small_config(SMALL, algo="maml", eval_every=0)
@@ -125,6 +128,7 @@ def test_training_post_return_is_the_fallback_when_a_run_has_no_eval_rows(runs, 
     assert summary["seeds"] == [] and summary["left_out"][0]["reason"] == "no held-out evaluation rows"
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_config):
     data = load(figs, "advantage_point-shaped")
@@ -152,6 +156,7 @@ def test_advantage_curve_equals_a_psi_evaluated_directly(runs, figs, small_confi
     assert "Cartesian" in report and "A(0 deg) - A(180 deg)" in report
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
     data = load(figs, "trajectories_point-shaped")
@@ -173,6 +178,7 @@ def test_trajectories_start_at_the_origin_with_ten_per_policy(figs):
             np.testing.assert_allclose(panel["returns"], rewards, rtol=1e-4)
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_rollout_count_curve_has_one_point_per_count(figs):
     data = load(figs, "rollout_counts_point-shaped")
@@ -188,6 +194,7 @@ def test_rollout_count_curve_has_one_point_per_count(figs):
     assert norml["band"].startswith("95 % percentile bootstrap") and all(r["iteration"] == 10 for r in norml["runs"])
 
 
+@pytest.mark.slow
 @RUNS_GROUP
 def test_summary_gives_each_seeds_final_held_out_return_and_statistics_over_seeds(runs, figs):
     summary = load(figs, "summary")
@@ -389,6 +396,7 @@ def _line_env():
     return Line()
 
 
+@pytest.mark.slow
 def test_a_user_env_without_figure_kinds_gets_the_generic_figures(tmp_path, small_config, monkeypatch):
     from norml import envs
     from norml.envs import registry

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from norml.learner.advantages import (
     baseline_features,
@@ -37,6 +38,7 @@ def test_baseline_features_are_the_references():
     )
 
 
+@pytest.mark.slow
 def test_linear_baseline_recovers_an_exactly_linear_target():
     with jax.enable_x64(True):
         rng = np.random.default_rng(1)

@@ -49,6 +49,7 @@ def sampled_problem(learner, hyper, seed=0):
     return params, train, test, advantages
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "algo, inner_lr_type, surrogate",
     [
@@ -100,6 +101,7 @@ def test_meta_gradient_matches_central_finite_differences(algo, inner_lr_type, s
                 np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-9, err_msg=group)
 
 
+@pytest.mark.slow
 def test_ratio_surrogate_hessian_is_the_importance_weighted_one():
     """Form "ratio" differentiates like -mean(A pi_theta / pi_theta0) with theta0 held at theta."""
     from norml.learner.losses import inner_surrogate
@@ -141,6 +143,7 @@ def test_first_order_leaves_the_advantage_network_without_gradient(tiny_learner)
         assert float(jnp.abs(grads["inner_lr"])) > 0  # alpha still learns: -sg(g) . dL/dtheta_i
 
 
+@pytest.mark.slow
 def test_reused_sampling_pass_gives_the_general_updates_gradient(tiny_learner):
     learner, hyper = tiny_learner("norml", inner_lr_type="per_parameter")
     state = learner.init(jax.random.key(0), hyper)
@@ -158,6 +161,7 @@ def test_reused_sampling_pass_gives_the_general_updates_gradient(tiny_learner):
     np.testing.assert_allclose(fast_metrics["grad_norm"], slow_metrics["grad_norm"], rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_norml_adaptation_cannot_see_rewards(tiny_learner):
     learner, hyper = tiny_learner("norml")
     params, train, _, _ = sampled_problem(learner, hyper)
@@ -178,6 +182,7 @@ def test_norml_adaptation_cannot_see_rewards(tiny_learner):
     )
 
 
+@pytest.mark.slow
 def test_exploring_policy_has_no_offset_and_adapted_policy_has_it(tiny_learner):
     learner, hyper = tiny_learner("norml", inner_lr_init=0.0)  # alpha = 0: adapted = theta + offset exactly
     params = learner.init_params(jax.random.key(0), hyper)
@@ -213,6 +218,7 @@ def test_domain_randomization_does_not_adapt(tiny_learner):
         np.testing.assert_array_equal(a, jnp.broadcast_to(p, a.shape))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["dr", "maml", "maml-offset", "maml-laf", "norml"])
 def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
     learner, hyper = tiny_learner(algo, ppo_epochs=2, ppo_minibatches=2)
@@ -224,6 +230,7 @@ def test_every_algorithm_iterates_with_finite_metrics(algo, tiny_learner):
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["norml", "maml-offset"])
 def test_offset_only_evaluation_is_the_adaptation_without_its_step(algo, tiny_learner):
     # with alpha = 0 the adapted policy is theta + offset, and the offset-only episodes share
@@ -245,6 +252,7 @@ def test_offset_only_evaluation_is_the_adaptation_without_its_step(algo, tiny_le
     assert not np.allclose(out["offset_returns"], out["pre_returns"])
 
 
+@pytest.mark.slow
 def test_offset_only_returns_need_an_offset(tiny_learner):
     learner, hyper = tiny_learner("maml-laf")
     params = learner.init_params(jax.random.key(0), hyper)

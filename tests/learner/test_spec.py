@@ -52,6 +52,7 @@ def test_configs_differing_in_hyperparameters_or_the_seed_build_one_learner(smal
     assert other != a  # a field of the spec makes another learner
 
 
+@pytest.mark.slow
 def test_configs_differing_in_hyperparameters_share_every_program(small_config, fresh_programs):
     train(small_config(TINY, A))  # compiles (or finds) init, the chunk and the evaluation
     result, compiled = compiles_during(lambda: train(small_config(TINY, B, seed=3)))
@@ -63,6 +64,7 @@ def test_configs_differing_in_hyperparameters_share_every_program(small_config, 
     assert compiled > 0  # another spec is another program
 
 
+@pytest.mark.slow
 def test_the_iteration_is_traced_once_for_every_hyperparameter_and_seed(small_config, monkeypatch, fresh_programs):
     traces = []
     real = MetaLearner.sample_train
@@ -82,6 +84,7 @@ def test_the_iteration_is_traced_once_for_every_hyperparameter_and_seed(small_co
     assert len(traces) > first and traces[-1] == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beta", [2e-3, 5e-2])
 def test_adams_first_step_moves_the_parameters_by_the_traced_rate(small_config, beta):
     """Adam's first step is beta * g / (|g| + eps) per element: the largest move is beta."""

@@ -78,6 +78,7 @@ def test_finished_seeds_stay_out_of_training_and_the_others_group_by_checkpoint(
     assert groups == [(None, [4, 5]), (2, [1, 2]), (3, [3])]
 
 
+@pytest.mark.slow
 def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys, tiny_fig4):
     shared = tmp_path / "shared"
     for shard in ("0/2", "1/2"):
@@ -105,6 +106,7 @@ def test_shards_then_a_final_pass_equal_an_unsharded_run(tmp_path, capsys, tiny_
         assert run_dir.read_metadata(a)["config"] == run_dir.read_metadata(b)["config"]
 
 
+@pytest.mark.slow
 def test_the_final_pass_trains_only_unfinished_seeds(tmp_path, tiny_fig4):
     out, logs = tmp_path / "e", []
     common = dict(iterations=4, seeds=(0, 1), overrides={"checkpoint_every": 2}, log=logs.append, rollout_counts=(1,))

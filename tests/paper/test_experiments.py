@@ -22,6 +22,7 @@ def test_every_locomotion_family_has_its_experiment():
     assert all(EXPERIMENTS[f].env == f for f in families)
 
 
+@pytest.mark.slow
 def test_experiment_trains_resumes_and_draws(tmp_path, capsys, tiny_fig4):
     out = tmp_path / "e"
     argv = ["experiment", tiny_fig4, "--out", str(out), "--iterations", "4", "--rollout-counts", "1,3"]

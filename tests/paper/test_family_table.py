@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from norml.cli import main
 from norml.evaluation import evaluate_run
 
 
+@pytest.mark.slow
 def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys, paper_script):
     tiny = ["--iterations", "3", "--num-tasks", "2", "--rollouts-per-task", "3", "--eval-every", "0", "--quiet"]
     tiny += ["--eval-tasks", "2", "--policy-hidden", "8", "--advantage-hidden", "8"]  # the table's evaluation: 2 tasks
@@ -32,6 +35,7 @@ def test_table_rows_are_the_evaluation_of_each_final_checkpoint(tmp_path, capsys
     assert "point-shaped maml-laf, 2 seeds: post - pre" in printed
 
 
+@pytest.mark.slow
 def test_with_alpha_zero_the_offset_is_the_meta_policys_displacement(tmp_path, paper_script):
     # alpha = 0: the offset's outer gradient is theta's, and Adam from zero moments moves both
     # alike, so offset = theta - theta_0 up to float rounding (cosine 1, norm ratio 1)

@@ -48,6 +48,7 @@ def uninterrupted(tmp_path_factory, small_config):
     return out, result
 
 
+@pytest.mark.slow
 @UNINTERRUPTED_GROUP
 def test_resumed_run_equals_the_uninterrupted_run(uninterrupted, tmp_path, small_config):
     full_dir, full = uninterrupted
@@ -193,6 +194,7 @@ def test_tampered_incompatible_and_malicious_checkpoints_are_refused(uninterrupt
     assert not (tmp_path / "pwned").exists()
 
 
+@pytest.mark.slow
 def test_cli_resume_and_eval(tmp_path, capsys):
     out = tmp_path / "run"
     args = [

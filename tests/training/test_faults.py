@@ -62,6 +62,7 @@ def test_a_patch_of_traced_code_needs_fresh_programs(monkeypatch, fresh_programs
     assert programs.init_states(learner, hyper, [0]).iteration.tolist() == [7]
 
 
+@pytest.mark.slow
 def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_iteration_13, small_config):
     out = tmp_path / "run"
     with pytest.raises(
@@ -75,6 +76,7 @@ def test_nan_stops_training_naming_iteration_and_quantity(tmp_path, poison_at_it
     assert int(state.iteration) == 10
 
 
+@pytest.mark.slow
 def test_cli_reports_divergence_and_resumes_with_a_lower_learning_rate(
     tmp_path, capsys, monkeypatch, poison_at_iteration_13
 ):

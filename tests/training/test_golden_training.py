@@ -56,6 +56,7 @@ def golden_runs(tmp_path_factory, production_environment) -> dict:
     return json.loads(out.read_text())["runs"]
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("golden-training")  # one worker runs the module's one subprocess
 @pytest.mark.parametrize("case", [f"{env}/{algo}" for env, algo in CASES])
 def test_training_matches_the_recorded_run(golden_runs, case):

@@ -75,6 +75,7 @@ def reference(small_config):
     return train(small_config(SMALL))
 
 
+@pytest.mark.slow
 @REFERENCE_GROUP
 def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterrupted_run(
     tmp_path, small_config, reference
@@ -94,6 +95,7 @@ def test_sigterm_checkpoints_the_iteration_reached_and_resume_equals_an_uninterr
     _assert_same_params(resumed.state.params, reference.state.params)
 
 
+@pytest.mark.slow
 def test_sigint_stops_every_seed_at_the_same_iteration_and_they_resume_together(tmp_path, small_config, sigint_handler):
     sigint_handler(signal.default_int_handler)
     config = small_config(SMALL, iterations=10)
@@ -129,6 +131,7 @@ def test_an_ignored_sigint_stays_ignored(tmp_path, small_config, sigint_handler)
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
+@pytest.mark.slow
 def test_a_signal_in_the_last_chunk_ends_the_run_normally(tmp_path, small_config):
     result = train(small_config(SMALL, iterations=6), tmp_path / "run", on_chunk=_signal_after(6, signal.SIGTERM))
     assert len(result.metrics) == 6 and run_dir.available(tmp_path / "run") == [6]
@@ -199,6 +202,7 @@ def test_cli_sigterm_exits_143_with_a_checkpoint_and_resume_is_exact(tmp_path, c
 
 
 # ----------------------------------------------------------------------------- the lock
+@pytest.mark.slow
 def test_a_locked_run_directory_is_refused_and_free_again_once_released(tmp_path, small_config):
     with run_dir.locked(tmp_path / "run"):
         with pytest.raises(RunDirError, match=r"'.*run' is in use by another training \(process \d+\)"):

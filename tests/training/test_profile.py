@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 from jax import monitoring
 
 from norml.learner import Hyperparams, MetaLearner
@@ -18,6 +19,7 @@ def tiny_state(small_config, **fields):
     return learner, learner.init(jax.random.key(0), Hyperparams.from_config(config))
 
 
+@pytest.mark.slow
 def test_the_iteration_runs_the_four_phases_in_order(small_config):
     learner, state = tiny_state(small_config)
     called = []
@@ -31,6 +33,7 @@ def test_the_iteration_runs_the_four_phases_in_order(small_config):
     assert sorted(name for names in PHASE_TIMES.values() for name in names) == sorted(PHASES)
 
 
+@pytest.mark.slow
 def test_phases_compiled_one_by_one_compute_the_fused_iteration(small_config):
     """What the profiler times is the training's iteration: split into four programs it gives
     the fused program's state to rounding, for the full-batch step and for PPO's minibatches."""
@@ -49,6 +52,7 @@ def test_phases_compiled_one_by_one_compute_the_fused_iteration(small_config):
         assert int(split.iteration) == int(fused.iteration) == 1
 
 
+@pytest.mark.slow
 def test_a_profile_reports_each_time_and_compiles_its_phases_once(small_config):
     learner, state = tiny_state(small_config)
     compiles: list[str] = []

@@ -16,6 +16,7 @@ from norml.training.train import train
 SMALL = dict(iterations=8, num_tasks=4, rollouts_per_task=5, eval_every=4, eval_tasks=3, checkpoint_every=4)
 
 
+@pytest.mark.slow
 def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path, small_config):
     multi = train([small_config(SMALL, seed=s) for s in (0, 5)], tmp_path / "multi")
     for seed, result in zip([0, 5], multi, strict=True):
@@ -34,6 +35,7 @@ def test_seed_s_of_a_vmapped_run_equals_a_single_run_with_seed_s(tmp_path, small
         assert run_dir.available(run) == [4, 8]
 
 
+@pytest.mark.slow
 def test_cli_seeds_and_resume_together(tmp_path, capsys):
     out = tmp_path / "run"
     args = [
@@ -84,6 +86,7 @@ def test_seed_lists_parse_and_bad_ones_are_refused():
             parse_seeds(bad)
 
 
+@pytest.mark.slow
 def test_trials_of_other_hyperparameters_train_together_each_with_its_own(small_config):
     """A sweep's trials on the runs axis: each run reads its own (traced) hyperparameters."""
     fields = dict(SMALL, iterations=2, eval_every=0)
@@ -124,6 +127,7 @@ def test_a_run_dir_must_fit_the_configs(tmp_path, small_config):
     assert not (tmp_path / "run").exists()  # refused before anything was written
 
 
+@pytest.mark.slow
 def test_a_multi_seed_run_dir_resumes_from_its_seed_directories(tmp_path, small_config):
     configs = [small_config(SMALL, iterations=4, seed=s) for s in (3, 4)]
     train(configs, RunDir(tmp_path / "run", [3, 4]))

@@ -16,6 +16,7 @@ def strip_timing(metrics):
     return [{k: v for k, v in m.items() if not is_timing_key(k)} for m in metrics]
 
 
+@pytest.mark.slow
 def test_norml_learns_point_shaped_within_a_few_dozen_iterations():
     result = train(resolve_config("point-shaped", "norml", overrides={"iterations": 80, "lr_schedule": "constant"}))
     post = np.array([m["post_return"] for m in result.metrics])
@@ -28,6 +29,7 @@ def test_norml_learns_point_shaped_within_a_few_dozen_iterations():
 SMALL = dict(iterations=7, num_tasks=4, rollouts_per_task=5)
 
 
+@pytest.mark.slow
 def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path, small_config):
     train(small_config(SMALL, iterations=1, eval_every=0), tmp_path / "run")
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
@@ -39,6 +41,7 @@ def test_config_json_records_the_versions_of_the_numerical_stack(tmp_path, small
     assert package_versions(("norml-no-such-package",)) == {"norml-no-such-package": "not installed"}
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_metrics_and_chunking_does_not_matter(small_config):
     a = train(small_config(SMALL, iterations_per_call=10))
     b = train(small_config(SMALL, iterations_per_call=3))  # chunks of 3, 3 and a last one of 1
@@ -66,6 +69,7 @@ def read_events(run_dir):
     return scalars
 
 
+@pytest.mark.slow
 def test_tensorboard_events_and_timing_breakdown(tmp_path, small_config):
     result = train(small_config(SMALL, iterations=6, eval_every=3, eval_tasks=2, profile_every=3), tmp_path / "run")
     scalars = read_events(tmp_path / "run")
@@ -87,6 +91,7 @@ def test_tensorboard_events_and_timing_breakdown(tmp_path, small_config):
     assert all(m["time_per_iteration"] > 0 for m in result.metrics)
 
 
+@pytest.mark.slow
 def test_metrics_rows_hold_the_documented_fields(small_config):
     result = train(small_config(SMALL, iterations=3))
     assert [m["iteration"] for m in result.metrics] == [1, 2, 3]
