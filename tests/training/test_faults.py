@@ -202,7 +202,7 @@ def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_run(tmp_p
         if kills == 2:  # inside a checkpoint write: the temporary directory exists
             killed = _run_until(out, args, "slow-save", lambda: any((out / "checkpoints").glob(".tmp-*")))
         elif kills < 4:
-            target = rng.randint(done + 1, done + 30)  # 4 kills leave the last iterations to finish
+            target = rng.randint(done + 1, min(done + 30, 115))  # short of 120: every kill lands
             killed = _run_until(out, args, "plain", lambda target=target: _lines(metrics) >= target)
         else:
             killed = _run_until(out, args, "plain", lambda: False)
