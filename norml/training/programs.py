@@ -40,7 +40,7 @@ tree_map = jax.tree_util.tree_map
 
 
 def compiler_options() -> dict | None:
-    """XLA compiler options for the training program: COMPILER_OPTIONS on CPU, None elsewhere.
+    """XLA compiler options for the training and evaluation programs: COMPILER_OPTIONS on CPU, None elsewhere.
 
     An optimization level set in the environment's XLA_FLAGS (`--xla_backend_optimization_level=0`
     compiles faster and runs slower) applies instead: None then.
