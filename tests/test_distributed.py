@@ -30,12 +30,12 @@ import pytest
 SMALL = [
     *("--env", "point-shaped", "--algo", "norml", "--num-tasks", "4", "--rollouts-per-task", "2"),
     *("--horizon", "20", "--iterations-per-call", "2", "--checkpoint-every", "2", "--quiet"),
-    *("--eval-every", "4", "--eval-tasks", "4", "--lr-schedule", "constant"),
+    *("--eval-every", "4", "--eval-tasks", "4"),
 ]
 
 
-# The float64 tests train SMALL's structure (its constant schedule keeps --iterations out of the
-# programs): one xdist worker runs them one after another (`--dist loadgroup`), so that the first
+# The float64 tests train SMALL's structure (--iterations is data to its programs): one xdist
+# worker runs them one after another (`--dist loadgroup`), so that the first
 # compiles the 1- and 2-process programs into the session's cache and the others load them.
 FLOAT64_GROUP = pytest.mark.xdist_group("distributed-float64")
 

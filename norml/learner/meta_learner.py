@@ -15,8 +15,8 @@ One meta-iteration (`iteration`) is the paper's Algorithm 3 in four phases, in o
 `sample_train` (theta explores every task), `adapt_tasks_with_vjp` (theta_i per task, and the
 VJP that carries the outer gradient back through it), `sample_test` (theta_i on its task) and
 `outer_update` (PPO epochs x minibatches of Adam steps, or one full-batch step through that
-VJP). Hyperparameters (beta, alpha, the initial log-std: `Hyperparams`) come in as data with
-the state; everything else the programs depend on is the learner's `spec`.
+VJP). Hyperparameters (beta, alpha, the initial log-std, the schedule's length: `Hyperparams`)
+come in as data with the state; everything else the programs depend on is the learner's `spec`.
 
 Every per-task function works on arrays with a leading task axis through `vmap`, so that axis
 is the one to shard across devices: inside a `shard_map` over the mesh axis `task_axis`, each
@@ -52,6 +52,17 @@ from norml.networks import AdvantageNetwork, GaussianPolicy, Params
 from norml.rollouts import Batch, Policy, Transitions, episode_returns, rollout_tasks
 
 tree_map = jax.tree_util.tree_map
+
+
+def linear_decay(initial: jax.Array, steps: jax.Array) -> optax.Schedule:
+    """count -> initial * (1 - min(count, steps) / steps): `optax.linear_schedule(initial, 0,
+    steps)` with `steps` (an int32 scalar) traced, so the training's length is data and not a
+    constant of the compiled program. Equal to optax's bit for bit."""
+
+    def schedule(count: jax.Array) -> jax.Array:
+        return initial * (1 - jnp.clip(count, 0, steps) / steps)
+
+    return schedule
 
 PhaseRunner = Callable[..., Any]
 """`run(name, phase, *args) -> phase(*args)`: how `MetaLearner.iteration` calls each phase (the
@@ -154,11 +165,11 @@ class MetaLearner:
 
     def optimizer(self, hyper: Hyperparams) -> optax.GradientTransformation:
         """Adam at rate beta = `hyper.outer_lr` (linearly decayed to 0 over every step of the
-        training, if so configured), after clipping the global norm if configured."""
+        `hyper.iterations`, if so configured), after clipping the global norm if configured."""
         c = self.spec
         beta = hyper.outer_lr
-        steps = c.iterations * c.ppo_epochs * c.ppo_minibatches
-        lr = optax.linear_schedule(beta, 0.0, steps) if c.lr_schedule == "linear" else beta
+        steps = hyper.iterations * (c.ppo_epochs * c.ppo_minibatches)
+        lr = linear_decay(beta, steps) if c.lr_schedule == "linear" else beta
         adam = optax.adam(lr, b1=c.adam_b1, b2=c.adam_b2, eps=c.adam_eps)
         return optax.chain(optax.clip_by_global_norm(c.max_grad_norm), adam) if c.max_grad_norm > 0 else adam
 

@@ -3,9 +3,10 @@
 - `LearnerSpec`: the fields that change a compiled program (the env, the algorithm's switches,
   sizes, horizon, epochs, constants such as the discount). Frozen and hashable: with the env,
   the algorithm and the networks built from it, it is the key the programs are kept under.
-- `Hyperparams`: beta (Adam's rate), alpha (fixed, or the learned alpha's initial value) and the
-  initial log-std. A sweep's trials or a vmap over seeds vary them, so they enter every program
-  as traced data (a TrainState's `hyperparams`), never as constants.
+- `Hyperparams`: beta (Adam's rate), alpha (fixed, or the learned alpha's initial value), the
+  initial log-std and the iterations (the linear learning-rate schedule's length). A sweep's
+  trials, a vmap over seeds or another budget vary them, so they enter every program as traced
+  data (a TrainState's `hyperparams`), never as constants.
 - `RUN_FIELDS`: what only the host reads (the seed, output, evaluation and checkpoint cadence).
 
 Every TrainConfig field is in exactly one of the three (tests/learner/test_spec.py).
@@ -34,7 +35,6 @@ class LearnerSpec:
     env_kwargs: EnvKwargs
     algo: str
     single_task: int
-    iterations: int  # the length of the linear learning-rate schedule
     num_tasks: int
     rollouts_per_task: int
     horizon: int
@@ -77,20 +77,23 @@ class LearnerSpec:
 
 
 class Hyperparams(NamedTuple):
-    """The hyperparameters every program takes as data: scalars of the default float (with
-    `--seeds`, each with a leading seed axis, as every TrainState leaf)."""
+    """The hyperparameters every program takes as data: scalars (with `--seeds`, each with a
+    leading seed axis, as every TrainState leaf)."""
 
-    outer_lr: jax.Array  # beta: Adam's learning rate
-    inner_lr_init: jax.Array  # alpha: fixed, or the learned alpha's initial value
-    log_std_init: jax.Array  # the policy's initial log-std
+    outer_lr: jax.Array  # beta: Adam's learning rate (the default float)
+    inner_lr_init: jax.Array  # alpha: fixed, or the learned alpha's initial value (the default float)
+    log_std_init: jax.Array  # the policy's initial log-std (the default float)
+    iterations: jax.Array  # int32: the iterations of the training, the linear schedule's length
 
     @classmethod
     def from_config(cls, config: TrainConfig) -> Hyperparams:
-        """The config's values as strongly typed scalars of the default float, so that no path (a
-        sharded state loses weak types) computes with them at another precision, e.g. Adam's
-        linear schedule in float32 beside float64 parameters."""
+        """The config's values as strongly typed scalars, so that no path (a sharded state loses
+        weak types) computes with them at another precision, e.g. Adam's linear schedule in
+        float32 beside float64 parameters: the rates in the default float, the iterations int32
+        (the dtype of Adam's step count)."""
         dtype = jnp.result_type(float)
-        return cls(*(jnp.asarray(getattr(config, name), dtype) for name in cls._fields))
+        rates = (jnp.asarray(getattr(config, name), dtype) for name in cls._fields[:3])
+        return cls(*rates, jnp.asarray(config.iterations, jnp.int32))
 
 
 RUN_FIELDS = (

@@ -20,7 +20,7 @@ class TrainState(NamedTuple):
     opt_state: Any
     key: jax.Array
     iteration: jax.Array  # int32 scalar: iterations completed
-    hyperparams: Hyperparams  # beta, alpha, the initial log-std, from the config; not checkpointed
+    hyperparams: Hyperparams  # beta, alpha, the initial log-std, the iterations: the config's; not checkpointed
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,8 @@ def over_runs(fn: Callable, num_runs: int, in_axes: tuple | int = 0) -> Callable
 
 
 def shared_learner(configs: Sequence[TrainConfig]) -> MetaLearner:
-    """The learner of configs that train as one program: they may differ in seed and hyperparameters.
+    """The learner of configs that train as one program: they may differ in seed and hyperparameters
+    (not in iterations: the host runs one loop).
 
     ConfigError naming the first config that differs in anything else.
     """
@@ -87,6 +88,11 @@ def shared_learner(configs: Sequence[TrainConfig]) -> MetaLearner:
             raise ConfigError(
                 f"config {index} differs from config 0 in more than its seed and hyperparameters: "
                 "runs trained together share one program"
+            )
+        if config.iterations != first.iterations:  # data to the program, but the host's loop is one
+            raise ConfigError(
+                f"config {index} trains {config.iterations} iterations and config 0 {first.iterations}: "
+                "runs trained together train equally long"
             )
     return learner
 

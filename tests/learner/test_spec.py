@@ -1,6 +1,6 @@
 """A config split into the learner's spec, the traced hyperparameters and host-only fields:
-configs that differ only in beta, alpha, the initial log-std or the seed build one learner and
-share one compiled program, and each run still trains with its own values."""
+configs that differ only in beta, alpha, the initial log-std, the iterations or the seed build
+one learner and share one compiled program, and each run still trains with its own values."""
 
 from dataclasses import fields
 
@@ -41,12 +41,28 @@ def test_every_config_field_is_in_exactly_one_group():
     assert set().union(*groups) == set(names)  # and no group names a field TrainConfig lacks
 
 
-def test_the_swept_fields_are_the_traced_ones():
-    assert Hyperparams._fields == SWEPT
+def test_the_swept_fields_are_traced_ones():
+    # every traced field but the budget, which a sweep keeps equal across its trials
+    assert Hyperparams._fields == (*SWEPT, "iterations")
+
+
+@pytest.mark.parametrize("steps", [1, 7, 300])
+def test_the_traced_linear_decay_is_optaxs_schedule_bit_for_bit(steps):
+    import jax.numpy as jnp
+    import optax
+
+    from norml.learner.meta_learner import linear_decay
+
+    beta = jnp.asarray(3e-4, jnp.result_type(float))
+    counts = jnp.arange(steps + 3, dtype=jnp.int32)  # past the end too: held at 0
+    expected = jax.vmap(optax.linear_schedule(beta, 0.0, steps))(counts)
+    traced = jax.jit(jax.vmap(lambda c, n: linear_decay(beta, n)(c), in_axes=(0, None)))
+    assert np.array_equal(np.asarray(traced(counts, jnp.asarray(steps, jnp.int32))), np.asarray(expected))
+    assert float(expected[-1]) == 0.0 and float(expected[0]) == pytest.approx(3e-4)
 
 
 def test_configs_differing_in_hyperparameters_or_the_seed_build_one_learner(small_config):
-    a, b = (MetaLearner.from_config(small_config(TINY, h, seed=s)) for h, s in ((A, 0), (B, 7)))
+    a, b = (MetaLearner.from_config(small_config(TINY, h, seed=s, iterations=i)) for h, s, i in ((A, 0, 2), (B, 7, 9)))
     assert a == b and hash(a) == hash(b)
     other = MetaLearner.from_config(small_config(TINY, A, num_tasks=8))
     assert other != a  # a field of the spec makes another learner
@@ -55,11 +71,12 @@ def test_configs_differing_in_hyperparameters_or_the_seed_build_one_learner(smal
 @pytest.mark.slow
 def test_configs_differing_in_hyperparameters_share_every_program(small_config, fresh_programs):
     train(small_config(TINY, A))  # compiles (or finds) init, the chunk and the evaluation
-    result, compiled = compiles_during(lambda: train(small_config(TINY, B, seed=3)))
-    assert compiled == 0
+    result, compiled = compiles_during(lambda: train(small_config(TINY, B, seed=3, iterations=4)))
+    assert compiled == 0  # another budget too: the linear schedule's length is data
     first = result.metrics[0]  # the parameters before the first update: B's own values
     assert first["log_std"] == pytest.approx(B["log_std_init"])
     assert first["inner_lr_norm"] == pytest.approx(B["inner_lr_init"])  # norml's fixed alpha
+    assert len(result.metrics) == 4
     _, compiled = compiles_during(lambda: train(small_config(TINY, A, num_tasks=8)))
     assert compiled > 0  # another spec is another program
 

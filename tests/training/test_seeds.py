@@ -109,6 +109,9 @@ def test_trials_of_other_hyperparameters_train_together_each_with_its_own(small_
 def test_runs_that_need_other_programs_are_refused(small_config):
     with pytest.raises(ConfigError, match="config 1 differs from config 0 in more than its seed and hyperparameters"):
         train([small_config(SMALL), small_config(SMALL, num_tasks=2)])
+    # one program could take both budgets (the schedule's length is data), but not one loop
+    with pytest.raises(ConfigError, match="config 1 trains 9 iterations and config 0 8: runs trained together"):
+        train([small_config(SMALL), small_config(SMALL, iterations=9)])
     with pytest.raises(ConfigError, match="at least one config"):
         train([])
 
