@@ -64,6 +64,7 @@ def linear_decay(initial: jax.Array, steps: jax.Array) -> optax.Schedule:
 
     return schedule
 
+
 PhaseRunner = Callable[..., Any]
 """`run(name, phase, *args) -> phase(*args)`: how `MetaLearner.iteration` calls each phase (the
 profiler's runner compiles and times them one by one)."""

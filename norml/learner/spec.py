@@ -92,8 +92,12 @@ class Hyperparams(NamedTuple):
         float32 beside float64 parameters: the rates in the default float, the iterations int32
         (the dtype of Adam's step count)."""
         dtype = jnp.result_type(float)
-        rates = (jnp.asarray(getattr(config, name), dtype) for name in cls._fields[:3])
-        return cls(*rates, jnp.asarray(config.iterations, jnp.int32))
+        return cls(
+            outer_lr=jnp.asarray(config.outer_lr, dtype),
+            inner_lr_init=jnp.asarray(config.inner_lr_init, dtype),
+            log_std_init=jnp.asarray(config.log_std_init, dtype),
+            iterations=jnp.asarray(config.iterations, jnp.int32),
+        )
 
 
 RUN_FIELDS = (
