@@ -30,13 +30,15 @@ import pytest
 SMALL = [
     *("--env", "point-shaped", "--algo", "norml", "--num-tasks", "4", "--rollouts-per-task", "2"),
     *("--horizon", "20", "--iterations-per-call", "2", "--checkpoint-every", "2", "--quiet"),
-    *("--eval-every", "4", "--eval-tasks", "4"),
+    *("--eval-every", "4", "--eval-tasks", "4", "--lr-schedule", "constant"),
 ]
 
 
-# The float64 tests train SMALL's structure (--iterations is data to its programs): one xdist
-# worker runs them one after another (`--dist loadgroup`), so that the first
-# compiles the 1- and 2-process programs into the session's cache and the others load them.
+# SMALL's constant schedule: the resumes below train on with another --iterations, which a linear
+# schedule would stretch, and compare against a run of that length from the start.
+# The float64 tests train SMALL's structure: one xdist worker runs them one after another
+# (`--dist loadgroup`), so that the first compiles the 1- and 2-process programs into the
+# session's cache and the others load them.
 FLOAT64_GROUP = pytest.mark.xdist_group("distributed-float64")
 
 
