@@ -90,6 +90,26 @@ def test_the_fresh_seed_reliability_claim_follows_its_rule(tmp_path, finals, sta
     assert verdicts(tmp_path / "none")[FRESH].status == NOT_RUN
 
 
+CARTPOLE = "NoRML adapts on the velocity-less cartpole with Meta-SGD from alpha 0.1: 4 of 5 seeds at >= 450"
+
+
+@pytest.mark.parametrize(
+    ("finals", "status"),
+    [
+        ([460, 470, 455, 480, 300], HOLDS),  # one seed may miss 450
+        ([460, 470, 449, 480, 300], FAILS),  # two may not
+        ([460, 470, 455, 480], "inconclusive"),  # too few seeds to decide
+    ],
+)
+def test_the_cartpole_target_follows_its_rule(tmp_path, finals, status):
+    for seed, value in enumerate(finals):
+        write_run(tmp_path, "cartpole-reference-alpha", "norml", seed, "cartpole-sensor", [45, value])
+    v = verdicts(tmp_path)[CARTPOLE]
+    assert v.status == status
+    if status != "inconclusive":
+        assert f"{sum(x >= 450 for x in finals)} at >= 450" in v.result and "below" not in v.result
+
+
 def test_unfinished_runs_do_not_count(tmp_path):
     env = "point-sparse"
     for seed in range(3):
@@ -131,6 +151,12 @@ def test_an_unreadable_results_folder_is_an_error_not_a_missing_experiment(tmp_p
     assert main(["claims", str(tmp_path)]) == 2
     assert "config.json is not valid JSON" in capsys.readouterr().err
     assert main(["claims", str(tmp_path / "nowhere")]) == 2
+
+
+def test_a_folder_holding_only_its_plan_is_not_run_yet(tmp_path):
+    (tmp_path / "point-sparse-fresh").mkdir()
+    (tmp_path / "point-sparse-fresh" / "PLAN.md").write_text("fixed before the runs")
+    assert verdicts(tmp_path)[FRESH].status == NOT_RUN
 
 
 def test_cheetah_claims_read_the_runs_and_the_figure_data(tmp_path):
@@ -178,7 +204,7 @@ def test_adaptation_claims_follow_the_decision_rules(tmp_path):
 
     family = "hopper-reverse"
 
-    def write(posts, offsets, specificities, dr=100.0, oracle=300.0, standing=50.0):
+    def write(posts, offsets, specificities, dr=100.0, oracle=300.0, standing=50.0, folder=family):
         reports = [
             {
                 "env": family,
@@ -198,7 +224,7 @@ def test_adaptation_claims_follow_the_decision_rules(tmp_path):
         oracles = [{**bound, "algo": "dr", "single_task": j, "returns": [oracle, oracle]} for j in (0, 1)]
         bounds = [adaptation_bounds(r, [bound], oracles) for r in reports]
         data = {"algorithms": {"norml": {"bounds": bounds, "summary": adaptation_summary(reports, bounds)}}}
-        figures = tmp_path / family / "figures"
+        figures = tmp_path / folder / "figures"
         figures.mkdir(parents=True, exist_ok=True)
         (figures / f"adaptation_{family}.json").write_text(json.dumps(data))
         return verdicts(tmp_path)
@@ -214,6 +240,11 @@ def test_adaptation_claims_follow_the_decision_rules(tmp_path):
     assert v[f"NoRML's reward-free adaptation is task-specific on {family}"].status == INCONCLUSIVE
     closes = v[f"NoRML closes half the DR-to-oracle gap on {family}"]
     assert closes.status == FAILS and "gap closed IQM -2.80" in closes.result  # (110 - 250) / 50, ...
+    # another folder of the same family: its own rows, named by what it changes
+    later = f"NoRML closes half the DR-to-oracle gap on {family} (300 iterations)"
+    assert v[later].status == NOT_RUN
+    v = write(posts=[260, 250, 270, 240, 280], offsets=[150] * 5, specificities=[60] * 5, folder="hopper-reverse-300")
+    assert v[later].status == HOLDS and v[f"NoRML closes half the DR-to-oracle gap on {family}"].status == FAILS
 
 
 def test_the_docs_page_holds_the_claims_markers_and_names_itself_in_them():

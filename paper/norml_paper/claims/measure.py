@@ -42,8 +42,9 @@ class Results:
         if experiment not in self._runs:
             folder = self.root / experiment
             groups: dict[str, list[Run]] = {}
-            # an experiment folder that exists but cannot be read is an error (FiguresError), not "not run"
-            if folder.is_dir() and any(folder.iterdir()):
+            # a folder of files alone (a plan, fixed before its runs) is not run yet; one with folders
+            # that cannot be read as runs is an error (FiguresError), not "not run"
+            if folder.is_dir() and any(path.is_dir() for path in folder.iterdir()):
                 for run in find_runs([folder]):
                     groups.setdefault(run.group, []).append(run)  # oracles apart from DR
             self._runs[experiment] = {a: sorted(rs, key=lambda r: r.seed) for a, rs in groups.items()}

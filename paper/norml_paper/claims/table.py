@@ -331,18 +331,25 @@ CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
 
 
 # ---------------------------------------------------------------------------------- beyond the paper
-REVERSE_FAMILIES = ("hopper-reverse", "walker-reverse")
+# (results folder, family, what the folder changes, for the claim's name): each folder's NoRML
+# against its DR and oracles, by the rules its plan fixed before the runs
+ADAPTATION_SETTINGS = (
+    ("hopper-reverse", "hopper-reverse", ""),
+    ("walker-reverse", "walker-reverse", ""),
+    ("hopper-reverse-300", "hopper-reverse", " (300 iterations)"),
+    ("hopper-reverse-alpha1", "hopper-reverse", " (300 iterations, alpha 1.0)"),
+)
 
 
-def _adaptation(results, family) -> dict | None:
-    """The adaptation figure's data of NoRML on `family`, or None where it is not there."""
-    data = results.figure(family, f"adaptation_{family}")
+def _adaptation(results, folder, family) -> dict | None:
+    """The adaptation figure's data of NoRML on `family` in `folder`, or None where it is not there."""
+    data = results.figure(folder, f"adaptation_{family}")
     return (data or {}).get("algorithms", {}).get("norml")
 
 
-def _needs_adaptation(family):
+def _needs_adaptation(folder, family):
     def check(results):
-        norml = _adaptation(results, family)
+        norml = _adaptation(results, folder, family)
         if norml is None or norml["bounds"] is None:
             return "", NOT_RUN
         b = norml["bounds"][0]
@@ -355,9 +362,9 @@ def _needs_adaptation(family):
     return check
 
 
-def _above_zero(family, measure, what):
+def _above_zero(folder, family, measure, what):
     def check(results):
-        norml = _adaptation(results, family)
+        norml = _adaptation(results, folder, family)
         if norml is None:
             return "", NOT_RUN
         entry = norml["summary"][measure]
@@ -372,9 +379,9 @@ def _above_zero(family, measure, what):
     return check
 
 
-def _closes_half(family):
+def _closes_half(folder, family):
     def check(results):
-        norml = _adaptation(results, family)
+        norml = _adaptation(results, folder, family)
         if norml is None or norml["bounds"] is None:
             return "", NOT_RUN
         entry = norml["summary"]["gap_closed"]
@@ -389,8 +396,9 @@ def _closes_half(family):
     return check
 
 
-def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float, seeds: int):
-    """At least `seeds - 1` of `seeds` finished fresh seeds end at `bar` or above, none below `floor`."""
+def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float | None, seeds: int, misses: int = 1):
+    """At least `seeds - misses` of `seeds` finished seeds end at `bar` or above, and none below
+    `floor` (None: no floor)."""
 
     def check(results):
         runs = _need(results, experiment, (algo,))
@@ -399,13 +407,15 @@ def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float, seeds: 
         values = finals(runs[algo])
         if len(values) < seeds:
             return f"{algo}: {describe(values)}; {seeds} seeds needed", INCONCLUSIVE
-        above, below = sum(v >= bar for v in values), sum(v < floor for v in values)
+        above = sum(v >= bar for v in values)
+        below = 0 if floor is None else sum(v < floor for v in values)
         iqm = statistics.interquartile_mean_ci(values, seed=0)
         text = (
             f"{algo}: IQM {fmt(iqm.estimate, 2)} [{fmt(iqm.low, 2)}, {fmt(iqm.high, 2)}], {len(values)} seeds "
-            f"({' / '.join(fmt(v, 2) for v in values)}); {above} at >= {bar:g}, {below} below {floor:g}"
+            f"({' / '.join(fmt(v, 2) for v in values)}); {above} at >= {bar:g}"
         )
-        return text, HOLDS if above >= len(values) - 1 and below == 0 else FAILS
+        text += "" if floor is None else f", {below} below {floor:g}"
+        return text, HOLDS if above >= len(values) - misses and below == 0 else FAILS
 
     return check
 
@@ -418,40 +428,47 @@ RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
         "point-sparse-fresh",
         _reliable_on_fresh_seeds("point-sparse-fresh", "norml", bar=-2.5, floor=-5.0, seeds=10),
     ),
+    (
+        "NoRML adapts on the velocity-less cartpole with Meta-SGD from alpha 0.1: 4 of 5 seeds at >= 450",
+        "beyond the paper",
+        "-",
+        "cartpole-reference-alpha",
+        _reliable_on_fresh_seeds("cartpole-reference-alpha", "norml", bar=450.0, floor=None, seeds=5),
+    ),
 )
 
 
 ADAPTATION_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = tuple(
     claim
-    for family in REVERSE_FAMILIES
+    for folder, family, setting in ADAPTATION_SETTINGS
     for claim in (
         (
-            f"One robust policy cannot do the {family} tasks",
+            f"One robust policy cannot do the {family} tasks{setting}",
             "beyond the paper",
             "-",
-            family,
-            _needs_adaptation(family),
+            folder,
+            _needs_adaptation(folder, family),
         ),
         (
-            f"NoRML's reward-free adaptation is task-specific on {family}",
+            f"NoRML's reward-free adaptation is task-specific on {family}{setting}",
             "beyond the paper",
             "-",
-            family,
-            _above_zero(family, "specificity", "specificity"),
+            folder,
+            _above_zero(folder, family, "specificity", "specificity"),
         ),
         (
-            f"NoRML's inner step adds to the offset on {family}",
+            f"NoRML's inner step adds to the offset on {family}{setting}",
             "beyond the paper",
             "-",
-            family,
-            _above_zero(family, "post_minus_offset", "post - offset only"),
+            folder,
+            _above_zero(folder, family, "post_minus_offset", "post - offset only"),
         ),
         (
-            f"NoRML closes half the DR-to-oracle gap on {family}",
+            f"NoRML closes half the DR-to-oracle gap on {family}{setting}",
             "beyond the paper",
             "-",
-            family,
-            _closes_half(family),
+            folder,
+            _closes_half(folder, family),
         ),
     )
 )
