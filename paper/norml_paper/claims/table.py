@@ -338,6 +338,7 @@ ADAPTATION_SETTINGS = (
     ("walker-reverse", "walker-reverse", ""),
     ("hopper-reverse-300", "hopper-reverse", " (300 iterations)"),
     ("hopper-reverse-alpha1", "hopper-reverse", " (300 iterations, alpha 1.0)"),
+    ("walker-reverse-alpha1", "walker-reverse", " (300 iterations, alpha 1.0)"),
 )
 
 
