@@ -397,8 +397,8 @@ def _closes_half(folder, family):
     return check
 
 
-def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float | None, seeds: int, misses: int = 1):
-    """At least `seeds - misses` of `seeds` finished seeds end at `bar` or above, and none below
+def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float | None, seeds: int):
+    """At least `seeds - 1` of `seeds` finished seeds end at `bar` or above, and none below
     `floor` (None: no floor)."""
 
     def check(results):
@@ -416,7 +416,7 @@ def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float | None, 
             f"({' / '.join(fmt(v, 2) for v in values)}); {above} at >= {bar:g}"
         )
         text += "" if floor is None else f", {below} below {floor:g}"
-        return text, HOLDS if above >= len(values) - misses and below == 0 else FAILS
+        return text, HOLDS if above >= len(values) - 1 and below == 0 else FAILS
 
     return check
 
