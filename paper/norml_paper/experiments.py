@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from norml.algorithms import ALGORITHM_NAMES
+from norml.config import TrainConfig
 from norml.errors import NormlError
 
 ALL = ALGORITHM_NAMES
@@ -39,6 +40,8 @@ class Experiment:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # 5 seeds: enough for an IQM and a bootstrap CI
     overrides: dict[str, Any] = field(default_factory=dict)
     oracles: tuple[int, ...] = ()  # held-out tasks that get an oracle (`oracle-<i>`)
+    # config fields of one training only, over `overrides` (e.g. NoRML's inner learning rate)
+    training_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def trainings(self) -> tuple[str, ...]:
@@ -59,6 +62,17 @@ def training_config(name: str) -> tuple[str, dict[str, Any]]:
     if name.startswith(ORACLE_PREFIX):
         return "dr", {"single_task": int(name[len(ORACLE_PREFIX) :])}
     return name, {}
+
+
+def experiment_config(exp: Experiment, name: str, extra: dict[str, Any] | None = None) -> TrainConfig:
+    """The TrainConfig of training `name` (an algorithm or `oracle-<i>`) of `exp`: its algorithm's preset
+    on `exp.env`, then `exp.overrides`, the training's own fields (`exp.training_overrides`), the
+    caller's `extra` fields, and an oracle's held-out task."""
+    from norml.presets import resolve_config
+
+    algo, fields = training_config(name)
+    overrides = {**exp.overrides, **exp.training_overrides.get(name, {}), **(extra or {}), **fields}
+    return resolve_config(exp.env, algo, overrides=overrides)
 
 
 _KEEP_ALL = {"keep_checkpoints": 0, "checkpoint_every": 100}  # A_psi at several training iterations
@@ -132,6 +146,22 @@ EXPERIMENTS: dict[str, Experiment] = {
                 oracles=(0, 1),
             )
             for family in ("hopper-reverse", "walker-reverse", "ant-reverse", "halfcheetah-reverse")
+        ),
+        # beyond the paper: the setting under which NoRML closes more than half the gap on both
+        # robots (results/hopper-reverse-alpha1, walker-reverse-alpha1): a fixed alpha of 1.0,
+        # 300 iterations, DR and the oracles at the same budget
+        *(
+            Experiment(
+                f"{family}-alpha1",
+                f"beyond the paper: NoRML with a fixed alpha of 1.0 on {family} at 300 iterations, against DR, oracles",
+                family,
+                ("norml", "dr"),
+                (0, 1, 2, 3, 4),
+                {"iterations": 300, "checkpoint_every": 50},
+                oracles=(0, 1),
+                training_overrides={"norml": {"inner_lr_type": "fixed", "inner_lr_init": 1.0}},
+            )
+            for family in ("hopper-reverse", "walker-reverse")
         ),
     )
 }
@@ -215,7 +245,6 @@ def run_experiment(
     """
     from norml import parallel
     from norml.figures import FiguresError, rollout_counts_or_default
-    from norml.presets import resolve_config
     from norml.training.train import train
     from norml_paper.figures import make_paper_figures
 
@@ -249,15 +278,14 @@ def run_experiment(
         return result
     if writer:
         out.mkdir(parents=True, exist_ok=True)
-    extra = {**exp.overrides, **(overrides or {})}
+    extra = dict(overrides or {})  # the caller's fields, over the experiment's
     if iterations is not None:
         extra["iterations"] = iterations
     for algo in exp.trainings:
         algo_seeds = [s for a, s in units if a == algo]
         if not algo_seeds:
             continue
-        trained_algo, fields = training_config(algo)
-        config = resolve_config(exp.env, trained_algo, overrides={**extra, **fields})
+        config = experiment_config(exp, algo, extra)
         target = out / algo
         done, groups = _seed_plan(target, algo_seeds, config.iterations)
         parallel.barrier(f"norml-experiment-{algo}-planned")  # every process planned from the same files

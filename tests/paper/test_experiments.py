@@ -1,11 +1,14 @@
 """`norml experiment`: trains what a figure needs, resumes, and draws."""
 
 import json
+from pathlib import Path
 
 import pytest
 
 from norml.cli import main
-from norml_paper.experiments import EXPERIMENTS, ExperimentError, run_experiment
+from norml_paper.experiments import EXPERIMENTS, ExperimentError, experiment_config, run_experiment
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_every_paper_figure_has_an_experiment():
@@ -17,9 +20,8 @@ def test_every_locomotion_family_has_its_experiment():
     # experiments.py spells the families out (it stays free of JAX); presets owns the list
     from norml.presets import LOCOMOTION_FAMILIES
 
-    families = {name for name, e in EXPERIMENTS.items() if e.env in LOCOMOTION_FAMILIES}
-    assert families == set(LOCOMOTION_FAMILIES)
-    assert all(EXPERIMENTS[f].env == f for f in families)
+    assert set(LOCOMOTION_FAMILIES) <= set(EXPERIMENTS)
+    assert all(EXPERIMENTS[f].env == f for f in LOCOMOTION_FAMILIES)
 
 
 @pytest.mark.slow
@@ -69,9 +71,36 @@ def test_oracles_are_trainings_of_dr_on_one_held_out_task():
     assert ("oracle-1", 3) in experiment_units(exp) and len(experiment_units(exp, (0, 1))) == 10
     algo, fields = training_config("oracle-1")
     assert (algo, fields) == ("dr", {"single_task": 1})
-    config = resolve_config(exp.env, algo, overrides={**exp.overrides, **fields})
+    config = experiment_config(exp, "oracle-1")
     assert (config.single_task, config.eval_tasks, config.iterations) == (1, 2, 100)
+    assert config == resolve_config(exp.env, "dr", overrides={"iterations": 100, "single_task": 1})
     assert training_config("norml") == ("norml", {})
+
+
+def test_a_trainings_own_fields_reach_it_alone_and_the_callers_win():
+    exp = EXPERIMENTS["walker-reverse-alpha1"]
+    norml = experiment_config(exp, "norml")
+    assert (norml.inner_lr_type, norml.inner_lr_init, norml.iterations) == ("fixed", 1.0, 300)
+    for name in ("dr", "oracle-0"):  # DR's alpha stays 0: the step it never takes
+        assert experiment_config(exp, name).inner_lr_init == 0.0
+    assert experiment_config(exp, "norml", {"inner_lr_init": 0.5, "iterations": 7}).inner_lr_init == 0.5
+
+
+@pytest.mark.parametrize(
+    "name, folder, trainings",
+    [
+        ("walker-reverse-alpha1", "walker-reverse-alpha1", ("norml", "dr", "oracle-0", "oracle-1")),
+        ("hopper-reverse-alpha1", "hopper-reverse-alpha1", ("norml",)),
+        ("hopper-reverse-alpha1", "hopper-reverse-300", ("dr", "oracle-0", "oracle-1")),  # its bounds
+    ],
+)
+def test_the_committed_results_are_what_their_experiment_trains(name, folder, trainings):
+    # results/FOLDER was trained by `norml train` commands (its PLAN.md); the experiment repeats them
+    results = ROOT / "results" / folder
+    for training in trainings:
+        committed = json.loads((results / training / "seed_0" / "config.json").read_text())["config"]
+        expected = experiment_config(EXPERIMENTS[name], training).replace(seed=0).to_dict()
+        assert json.loads(json.dumps(expected)) == committed, training
 
 
 def test_experiment_errors_are_norml_errors_and_the_rollout_counts_default_to_the_papers():
