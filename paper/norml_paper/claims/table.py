@@ -339,6 +339,7 @@ ADAPTATION_SETTINGS = (
     ("hopper-reverse-300", "hopper-reverse", " (300 iterations)"),
     ("hopper-reverse-alpha1", "hopper-reverse", " (300 iterations, alpha 1.0)"),
     ("walker-reverse-alpha1", "walker-reverse", " (300 iterations, alpha 1.0)"),
+    ("hopper-swap-bounds", "hopper-swap", " (100 iterations, 3 seeds)"),
 )
 
 
