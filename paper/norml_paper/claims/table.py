@@ -437,6 +437,13 @@ RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
         "cartpole-reference-alpha",
         _reliable_on_fresh_seeds("cartpole-reference-alpha", "norml", bar=450.0, floor=None, seeds=5),
     ),
+    (
+        "NoRML adapts on the velocity-less cartpole with alpha from 0.1 over 2000 iterations: 4 of 5 seeds at >= 450",
+        "beyond the paper",
+        "-",
+        "cartpole-reference-2000",
+        _reliable_on_fresh_seeds("cartpole-reference-2000", "norml", bar=450.0, floor=None, seeds=5),
+    ),
 )
 
 
