@@ -29,6 +29,11 @@ from norml.errors import NormlError
 ALL = ALGORITHM_NAMES
 
 
+class ExperimentError(NormlError, ValueError):
+    """An unknown experiment name (the message lists the experiments), a shard that does not exist,
+    rollout counts below 1, or training overrides for a training the experiment does not have."""
+
+
 @dataclass(frozen=True)
 class Experiment:
     """The trainings behind one paper figure or family: an env, its algorithms, seeds and oracles."""
@@ -42,6 +47,11 @@ class Experiment:
     oracles: tuple[int, ...] = ()  # held-out tasks that get an oracle (`oracle-<i>`)
     # config fields of one training only, over `overrides` (e.g. NoRML's inner learning rate)
     training_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        unknown = set(self.training_overrides) - set(self.trainings)
+        if unknown:  # a misspelt training would silently train without its fields
+            raise ExperimentError(f"experiment {self.name!r} has no training {', '.join(sorted(unknown))}")
 
     @property
     def trainings(self) -> tuple[str, ...]:
@@ -165,11 +175,6 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
     )
 }
-
-
-class ExperimentError(NormlError, ValueError):
-    """An unknown experiment name (the message lists the experiments), a shard that does not exist,
-    or rollout counts below 1."""
 
 
 Unit = tuple[str, int]  # one training of an experiment: (algorithm, seed)

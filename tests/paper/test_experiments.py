@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from norml.cli import main
-from norml_paper.experiments import EXPERIMENTS, ExperimentError, experiment_config, run_experiment
+from norml_paper.experiments import EXPERIMENTS, Experiment, ExperimentError, experiment_config, run_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -84,6 +84,8 @@ def test_a_trainings_own_fields_reach_it_alone_and_the_callers_win():
     for name in ("dr", "oracle-0"):  # DR's alpha stays 0: the step it never takes
         assert experiment_config(exp, name).inner_lr_init == 0.0
     assert experiment_config(exp, "norml", {"inner_lr_init": 0.5, "iterations": 7}).inner_lr_init == 0.5
+    with pytest.raises(ExperimentError, match="has no training nrml"):
+        Experiment("x", "x", exp.env, ("norml",), training_overrides={"nrml": {"inner_lr_init": 1.0}})
 
 
 @pytest.mark.parametrize(
