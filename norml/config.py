@@ -90,6 +90,11 @@ class TrainConfig:
     )
     normalize_inner_advantages: bool = _doc("standardize MAML's inner reward advantages per task", default=False)
     first_order: bool = _doc("drop second-order terms (then A_psi receives no gradient)", default=False)
+    presampling_weight: float = _doc(
+        "weight of the outer gradient's pre-update sampling term (E-MAML): the score of D_train under theta times "
+        "its task's adapted return, so that theta learns to explore for the step; 0 = the reference's gradient",
+        default=0.0,
+    )
     # outer step
     outer_lr: float = _doc("beta: Adam's learning rate", default=1e-3)
     lr_schedule: Literal["linear", "constant"] = _doc("linear decay to 0 over training, or constant", default="linear")
@@ -333,6 +338,7 @@ def validate(config: TrainConfig) -> TrainConfig:
     need(config.ppo_clip > 0, f"ppo_clip must be > 0, got {config.ppo_clip}")
     need(config.init_std > 0, f"init_std must be > 0, got {config.init_std}")
     need(config.baseline_ridge >= 0, f"baseline_ridge must be >= 0, got {config.baseline_ridge}")
+    need(config.presampling_weight >= 0, f"presampling_weight must be >= 0 (0 = off), got {config.presampling_weight}")
     need(config.max_grad_norm >= 0, f"max_grad_norm must be >= 0 (0 = off), got {config.max_grad_norm}")
     need(0 <= config.adam_b1 < 1 and 0 <= config.adam_b2 < 1, "adam_b1 and adam_b2 must be in [0, 1)")
     need(config.adam_eps > 0, f"adam_eps must be > 0, got {config.adam_eps}")
@@ -350,4 +356,5 @@ def validate(config: TrainConfig) -> TrainConfig:
             config.inner_lr_init == 0.0 and config.inner_lr_type == "fixed",
             "algo 'dr' takes no inner step: inner_lr_init must be 0 and inner_lr_type 'fixed'",
         )
+        need(config.presampling_weight == 0.0, "algo 'dr' takes no inner step: presampling_weight must be 0")
     return config

@@ -9,7 +9,10 @@ Meta-parameters (a dict pytree, only trainable entries):
 Inner step, once per task (paper eq. 13):
   theta_i = theta + theta_offset - alpha * grad_theta L_inner(theta, D_train_i)
 Outer step: PPO's clipped surrogate on D_test_i (sampled by theta_i) with reward advantages,
-differentiated through theta_i into theta, theta_offset, alpha and psi, then Adam.
+differentiated through theta_i into theta, theta_offset, alpha and psi, then Adam. With
+`presampling_weight` > 0 the first step's gradient also carries the pre-update sampling term
+(E-MAML): theta samples D_train_i, and D_train_i sets theta_i, so the score of D_train_i under
+theta, weighted by task i's adapted return, is part of the meta-gradient.
 
 One meta-iteration (`iteration`) is the paper's Algorithm 3 in four phases, in order:
 `sample_train` (theta explores every task), `adapt_tasks_with_vjp` (theta_i per task, and the
@@ -44,7 +47,7 @@ from norml.envs.base import Env, Task
 from norml.envs.single_task import SingleTaskEnv
 from norml.learner import task_axis
 from norml.learner.advantages import normalize_advantages, reward_advantages
-from norml.learner.losses import inner_surrogate, ppo_clipped_surrogate
+from norml.learner.losses import inner_surrogate, masked_mean, ppo_clipped_surrogate
 from norml.learner.policy_gradient import policy_gradient
 from norml.learner.spec import Hyperparams, LearnerSpec
 from norml.learner.state import NormalizeObservation, TrainState
@@ -310,6 +313,27 @@ class MetaLearner:
         )
         return jnp.mean(losses)
 
+    def presampling_surrogate(self, params: Params, train: Batch, test: Batch) -> jax.Array:
+        """-w mean_i A_i mean_t log pi_theta(a_t | s_t) over D_train_i, a scalar (w: presampling_weight).
+
+        The outer gradient's pre-update sampling term, which the reference leaves out: E_{D_train ~
+        pi_theta}[J(theta_i)] depends on theta through D_train too, and its gradient is
+        E[J(theta_i) grad log p_theta(D_train)]. A_i is task i's mean return on D_test less the
+        mean of the other tasks' (a baseline that D_train_i does not change), over the tasks'
+        standard deviation: one advantage for all of D_train_i. `train` and `test` carry a
+        leading task axis `[M, K, H, ...]`; the means run over all M tasks (across shards too).
+        """
+        returns = jax.lax.stop_gradient(jnp.mean(episode_returns(test), axis=-1))  # [M]
+        tasks = self.spec.num_tasks
+        mean = self.task_mean(jnp.mean(returns))
+        std = jnp.sqrt(jnp.maximum(self.task_mean(jnp.mean(returns**2)) - mean**2, 0.0))
+        others = (tasks * mean - returns) / max(tasks - 1, 1)
+        advantages = jnp.where(tasks > 1, (returns - others) / (std + 1e-8), 0.0)
+        t = train.transitions
+        log_probs = jax.vmap(self.policy.log_prob, in_axes=(None, 0, 0))(params["policy"], t.observations, t.actions)
+        scores = jax.vmap(masked_mean)(log_probs, t.valid)  # [M]
+        return -self.spec.presampling_weight * jnp.mean(advantages * scores)
+
     def apply_gradients(self, params: Params, hyper: Hyperparams, opt_state, grads: Params):
         """One Adam step at `hyper`'s rate (after clipping the global norm if configured):
         `(params, opt_state)`."""
@@ -490,10 +514,16 @@ class MetaLearner:
         `ppo_minibatches` random task subsets, one Adam step each.
 
         Data carry a leading task axis `[M, ...]`; `adapted` and `adapt_vjp` are
-        `adapt_tasks_with_vjp`'s. Returns (params, opt_state, stats), with the outer loss and
-        gradient norm of the first step (those of the parameters the iteration started from).
+        `adapt_tasks_with_vjp`'s. With `presampling_weight` > 0 the first step adds the
+        pre-update sampling term (`presampling_surrogate`), at theta, the parameters that sampled
+        D_train. Returns (params, opt_state, stats), with the outer loss and gradient norm of the
+        first step (those of the parameters the iteration started from).
         """
         test_advantages = jax.vmap(self.outer_advantages)(test)
+        presampling = self.spec.presampling_weight > 0
+        if presampling:
+            pre_loss, pre_grads = jax.value_and_grad(self.presampling_surrogate)(params, train, test)
+            pre_loss, pre_grads = self.task_mean((pre_loss, pre_grads))
         if self.single_outer_step:
             # one full-batch step: jax.grad(self.outer_loss) through the sampling pass's VJP,
             # without recomputing the inner step
@@ -503,6 +533,8 @@ class MetaLearner:
             loss, adapted_grads = jax.value_and_grad(surrogate)(adapted)
             (grads,) = adapt_vjp(adapted_grads)
             loss, grads = self.task_mean((loss, grads))
+            if presampling:
+                loss, grads = loss + pre_loss, tree_map(jnp.add, grads, pre_grads)
             params, opt_state = self.apply_gradients(params, hyper, opt_state, grads)
             return params, opt_state, {"outer_loss": loss, "grad_norm": optax.tree.norm(grads)}
 
@@ -510,7 +542,7 @@ class MetaLearner:
         size = c.num_tasks // c.ppo_minibatches
 
         def minibatch_step(carry, indices):
-            params, opt_state = carry
+            params, opt_state, first = carry
             if self.task_axis is not None:
                 loss, grads = self._sharded_minibatch_gradient(params, hyper, train, test, test_advantages, indices)
             else:
@@ -518,14 +550,18 @@ class MetaLearner:
                 if c.ppo_minibatches > 1:
                     data = tree_map(lambda a: a[indices], data)
                 loss, grads = jax.value_and_grad(self.outer_loss)(params, hyper, *data)
-            return self.apply_gradients(params, hyper, opt_state, grads), (loss, optax.tree.norm(grads))
+            if presampling:
+                loss = loss + jnp.where(first, pre_loss, 0.0)
+                grads = tree_map(lambda g, p: g + jnp.where(first, p, 0.0), grads, pre_grads)
+            step = self.apply_gradients(params, hyper, opt_state, grads)
+            return (*step, jnp.zeros_like(first)), (loss, optax.tree.norm(grads))
 
         def epoch(carry, key):
             order = jax.random.permutation(key, c.num_tasks) if c.ppo_minibatches > 1 else jnp.arange(c.num_tasks)
             return jax.lax.scan(minibatch_step, carry, order.reshape(c.ppo_minibatches, size))
 
-        (params, opt_state), (losses, grad_norms) = jax.lax.scan(
-            epoch, (params, opt_state), jax.random.split(key, c.ppo_epochs)
+        (params, opt_state, _), (losses, grad_norms) = jax.lax.scan(
+            epoch, (params, opt_state, jnp.asarray(True)), jax.random.split(key, c.ppo_epochs)
         )
         return params, opt_state, {"outer_loss": losses[0, 0], "grad_norm": grad_norms[0, 0]}
 

@@ -51,6 +51,7 @@ class LearnerSpec:
     inner_surrogate: str
     normalize_inner_advantages: bool
     first_order: bool
+    presampling_weight: float  # 0 leaves the term out of the program
     lr_schedule: str
     ppo_clip: float
     ppo_epochs: int

@@ -106,6 +106,14 @@ def test_config_file_then_command_line_overrides(tmp_path, capsys):
             "invalid value 'meta' for inner_lr_type",
         ),
         (["train", "--env", "point-shaped", "--algo", "dr", "--inner-lr-init", "0.1"], "takes no inner step"),
+        (
+            ["train", "--env", "point-shaped", "--algo", "dr", "--presampling-weight", "1"],
+            "presampling_weight must be 0",
+        ),
+        (
+            ["train", "--env", "point-shaped", "--algo", "norml", "--presampling-weight", "-1"],
+            "presampling_weight must be >= 0",
+        ),
         (["train", "--env", "point-shaped", "--algo", "norml", "--ppo-minibatches", "3"], "must divide num_tasks"),
         (["train", "--env", "point-shaped", "--algo", "norml", "--no-such-field", "1"], "unrecognized arguments"),
         (["train", "--env", "point-shaped"], "train needs --env and --algo"),

@@ -258,3 +258,53 @@ def test_offset_only_returns_need_an_offset(tiny_learner):
     params = learner.init_params(jax.random.key(0), hyper)
     out = learner.evaluate(params, hyper, learner.env.heldout_tasks(2), jax.random.key(1), offset_only=True)
     assert set(out) == {"pre_returns", "post_returns"}
+
+
+def test_presampling_surrogate_is_the_score_of_d_train_times_the_adapted_advantage(tiny_learner):
+    """-w mean_i A_i mean_t log pi(a|s) on D_train_i, A_i = (R_i - mean of the other tasks' R) / std."""
+    with jax.enable_x64(True):
+        learner, hyper = tiny_learner("norml", presampling_weight=0.7, num_tasks=3)
+        params, train, test, _ = sampled_problem(learner, hyper)
+        returns = np.asarray(test.rewards).sum(axis=-1).mean(axis=-1)  # [M]
+        others = np.array([np.delete(returns, i).mean() for i in range(3)])
+        advantages = (returns - others) / returns.std()
+        valid = np.asarray(train.valid)
+        scores = [
+            np.sum(np.where(valid[i], learner.policy.log_prob(params["policy"], o, a), 0.0)) / valid[i].sum()
+            for i, (o, a) in enumerate(zip(train.transitions.observations, train.transitions.actions, strict=True))
+        ]
+        expected = -0.7 * np.mean(advantages * np.asarray(scores))
+        value, grads = jax.value_and_grad(learner.presampling_surrogate)(params, train, test)
+        np.testing.assert_allclose(value, expected, rtol=1e-7)  # the std carries a 1e-8 guard
+        assert abs(expected) > 1e-6
+        # only the sampling policy theta sampled D_train: the other groups get no gradient
+        assert float(optax_norm(grads["policy"])) > 1e-6
+        for group in set(grads) - {"policy"}:
+            assert float(optax_norm(grads[group])) == 0.0
+
+
+def optax_norm(tree):
+    import optax
+
+    return optax.tree.norm(tree)
+
+
+@pytest.mark.parametrize("ppo_epochs", [1, 2])
+def test_presampling_term_joins_the_first_outer_step(ppo_epochs, tiny_learner):
+    """The first step's gradient is grad(outer loss) + grad(presampling surrogate), on either path."""
+    with jax.enable_x64(True):
+        learner, hyper = tiny_learner("norml", presampling_weight=0.5, ppo_epochs=ppo_epochs)
+        plain, _ = tiny_learner("norml", ppo_epochs=ppo_epochs)
+        params, train, test, advantages = sampled_problem(learner, hyper)
+        adapted, adapt_vjp = learner.adapt_tasks_with_vjp(params, hyper, train)
+        outer = jax.grad(plain.outer_loss)(params, hyper, train, test, advantages)
+        extra = jax.grad(learner.presampling_surrogate)(params, train, test)
+        opt_state = learner.optimizer(hyper).init(params)
+        key = jax.random.key(5)
+
+        def first_grad_norm(which):
+            return which.outer_update(params, hyper, opt_state, train, test, adapted, adapt_vjp, key)[2]["grad_norm"]
+
+        np.testing.assert_allclose(first_grad_norm(learner), optax_norm(tree_map(jnp.add, outer, extra)), rtol=1e-8)
+        np.testing.assert_allclose(first_grad_norm(plain), optax_norm(outer), rtol=1e-8)
+        assert abs(float(optax_norm(tree_map(jnp.add, outer, extra)) - optax_norm(outer))) > 1e-6
