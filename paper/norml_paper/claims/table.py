@@ -4,6 +4,7 @@ norml_paper/claims/__init__.py, and the markdown table `norml claims` prints or 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -422,6 +423,29 @@ def _reliable_on_fresh_seeds(experiment, algo, bar: float, floor: float | None, 
     return check
 
 
+def _oracle_ceiling(experiment, bar: float, runs_per_configuration: int):
+    """The better configuration's IQM of oracle finals (folders CONFIG-TASK) is `bar` or above."""
+
+    def check(results):
+        by_configuration: dict[str, list[float]] = {}
+        for group in results.runs(experiment).values():
+            for run in group:
+                configuration = run.path.parent.name.rsplit("-", 1)[0]
+                by_configuration.setdefault(configuration, []).extend(finals([run]))
+        if not by_configuration:
+            return "", NOT_RUN
+        parts, best = [], -math.inf
+        for configuration, values in sorted(by_configuration.items()):
+            parts.append(f"{configuration}: {describe(values).replace(' seeds (', ' runs (')}")
+            if len(values) < runs_per_configuration:
+                return "; ".join(parts) + f"; {runs_per_configuration} runs each needed", INCONCLUSIVE
+            best = max(best, statistics.interquartile_mean(values))
+        text = "; ".join(parts) + f"; ceiling {fmt(best, 1)}"
+        return text, HOLDS if best >= bar else FAILS
+
+    return check
+
+
 RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
     (
         "NoRML is reliable on the sparse point task: 9 of 10 fresh seeds at >= -2.5, none below -5",
@@ -443,6 +467,13 @@ RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
         "-",
         "cartpole-reference-2000",
         _reliable_on_fresh_seeds("cartpole-reference-2000", "norml", bar=450.0, floor=None, seeds=5),
+    ),
+    (
+        "On the velocity-less cartpole a policy trained with rewards on one task (an oracle) ends at >= 450",
+        "beyond the paper",
+        "-",
+        "cartpole-reference-ceiling",
+        _oracle_ceiling("cartpole-reference-ceiling", bar=450.0, runs_per_configuration=6),
     ),
 )
 
