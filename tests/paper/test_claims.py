@@ -110,6 +110,37 @@ def test_the_cartpole_target_follows_its_rule(tmp_path, finals, status):
         assert f"{sum(x >= 450 for x in finals)} at >= 450" in v.result and "below" not in v.result
 
 
+CEILING = "On the velocity-less cartpole a policy trained with rewards on one task (an oracle) ends at >= 450"
+
+
+@pytest.mark.parametrize(
+    ("small", "preset", "status"),
+    [
+        ([460, 470, 455, 480, 300, 465], [200] * 6, HOLDS),  # the better configuration decides
+        ([300] * 6, [460, 470, 455, 480, 300, 465], HOLDS),
+        ([440, 445, 300, 480, 300, 449], [200] * 6, FAILS),
+        ([460, 470, 455, 480, 300], [200] * 6, "inconclusive"),  # one run short
+    ],
+)
+def test_the_cartpole_ceiling_follows_its_rule(tmp_path, small, preset, status):
+    for configuration, finals in (("small", small), ("preset", preset)):
+        for n, value in enumerate(finals):
+            task, seed = n % 2, n // 2
+            write_run(
+                tmp_path, "cartpole-reference-ceiling", f"{configuration}-{task}", seed, "cartpole-sensor", [45, value]
+            )
+            config_file = (
+                tmp_path / "cartpole-reference-ceiling" / f"{configuration}-{task}" / f"seed_{seed}" / "config.json"
+            )
+            config = json.loads(config_file.read_text())
+            config["config"].update(algo="dr", single_task=task, inner_lr_init=0.0, inner_lr_type="fixed")
+            config_file.write_text(json.dumps(config))
+    v = verdicts(tmp_path)[CEILING]
+    assert v.status == status
+    assert "small: IQM" in v.result and "preset: IQM" in v.result
+    assert verdicts(tmp_path / "none")[CEILING].status == NOT_RUN
+
+
 def test_unfinished_runs_do_not_count(tmp_path):
     env = "point-sparse"
     for seed in range(3):
