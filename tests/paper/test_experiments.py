@@ -97,12 +97,15 @@ def test_a_trainings_own_fields_reach_it_alone_and_the_callers_win():
     ],
 )
 def test_the_committed_results_are_what_their_experiment_trains(name, folder, trainings):
-    # results/FOLDER was trained by `norml train` commands (its PLAN.md); the experiment repeats them
+    # results/FOLDER was trained by `norml train` commands (its PLAN.md); the experiment repeats them.
+    # The committed config is read as a resume reads it: a field added since reads as its default.
+    from norml.run_dir import read_config
+
     results = ROOT / "results" / folder
     for training in trainings:
-        committed = json.loads((results / training / "seed_0" / "config.json").read_text())["config"]
+        committed = read_config(results / training / "seed_0").to_dict()
         expected = experiment_config(EXPERIMENTS[name], training).replace(seed=0).to_dict()
-        assert json.loads(json.dumps(expected)) == committed, training
+        assert expected == committed, training
 
 
 def test_experiment_errors_are_norml_errors_and_the_rollout_counts_default_to_the_papers():
