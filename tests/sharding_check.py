@@ -32,9 +32,15 @@ SMALL = {
 
 CASES = {  # (env, algo, extra fields, seeds)
     "point": ("point-shaped", "norml", {}, [0]),
-    # the PPO update's masked minibatches; the sharded evaluation is the other cases' (2 programs fewer)
-    "minibatches": ("point-shaped", "maml", {"ppo_epochs": 2, "ppo_minibatches": 2, "eval_every": 0}, [0]),
-    "seeds": ("point-shaped", "norml", {}, [0, 1]),
+    # the PPO update's masked minibatches; the sharded evaluation is the other cases' (2 programs fewer);
+    # with the pre-update sampling term, whose task statistics span the shards, here and in "seeds"
+    "minibatches": (
+        "point-shaped",
+        "maml",
+        {"ppo_epochs": 2, "ppo_minibatches": 2, "eval_every": 0, "presampling_weight": 0.5},
+        [0],
+    ),
+    "seeds": ("point-shaped", "norml", {"presampling_weight": 0.5}, [0, 1]),
     "cheetah": ("halfcheetah-motor", "norml", {"horizon": 10}, [0]),  # mujoco-batch: a pure_callback per shard
 }
 
