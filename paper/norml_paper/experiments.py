@@ -173,6 +173,22 @@ EXPERIMENTS: dict[str, Experiment] = {
             )
             for family in ("hopper-reverse", "walker-reverse")
         ),
+        # beyond the paper: the setting under which NoRML reaches 450 on the velocity-less cartpole
+        # in 5 of 5 seeds (results/cartpole-discount): Meta-SGD from 0.1, a discount of 0.99
+        Experiment(
+            "cartpole-discount",
+            "beyond the paper: NoRML on the velocity-less cartpole, alpha from 0.1, discount 0.99, 2000 iterations",
+            "cartpole-sensor",
+            ("norml",),
+            (0, 1, 2, 3, 4),
+            {
+                **_REFERENCE_OBSERVATION,
+                "inner_lr_init": 0.1,
+                "discount": 0.99,
+                "iterations": 2000,
+                "checkpoint_every": 100,
+            },
+        ),
     )
 }
 

@@ -94,6 +94,7 @@ def test_a_trainings_own_fields_reach_it_alone_and_the_callers_win():
         ("walker-reverse-alpha1", "walker-reverse-alpha1", ("norml", "dr", "oracle-0", "oracle-1")),
         ("hopper-reverse-alpha1", "hopper-reverse-alpha1", ("norml",)),
         ("hopper-reverse-alpha1", "hopper-reverse-300", ("dr", "oracle-0", "oracle-1")),  # its bounds
+        ("cartpole-discount", "cartpole-discount", ("norml",)),
     ],
 )
 def test_the_committed_results_are_what_their_experiment_trains(name, folder, trainings):

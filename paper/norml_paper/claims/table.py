@@ -469,6 +469,13 @@ RELIABILITY_CLAIMS: tuple[tuple[str, str, str, str, Check], ...] = (
         _reliable_on_fresh_seeds("cartpole-reference-2000", "norml", bar=450.0, floor=None, seeds=5),
     ),
     (
+        "NoRML adapts on the velocity-less cartpole with a discount of 0.99: 4 of 5 seeds at >= 450",
+        "beyond the paper",
+        "-",
+        "cartpole-discount",
+        _reliable_on_fresh_seeds("cartpole-discount", "norml", bar=450.0, floor=None, seeds=5),
+    ),
+    (
         "On the velocity-less cartpole a policy trained with rewards on one task (an oracle) ends at >= 450",
         "beyond the paper",
         "-",
