@@ -274,7 +274,7 @@ def test_presampling_surrogate_is_the_score_of_d_train_times_the_adapted_advanta
             for i, (o, a) in enumerate(zip(train.transitions.observations, train.transitions.actions, strict=True))
         ]
         expected = -0.7 * np.mean(advantages * np.asarray(scores))
-        value, grads = jax.value_and_grad(learner.presampling_surrogate)(params, train, test)
+        value, grads = jax.jit(jax.value_and_grad(learner.presampling_surrogate))(params, train, test)
         np.testing.assert_allclose(value, expected, rtol=1e-7)  # the std carries a 1e-8 guard
         assert abs(expected) > 1e-6
         # only the sampling policy theta sampled D_train: the other groups get no gradient
@@ -296,14 +296,20 @@ def test_presampling_term_joins_the_first_outer_step(ppo_epochs, tiny_learner):
         learner, hyper = tiny_learner("norml", presampling_weight=0.5, ppo_epochs=ppo_epochs)
         plain, _ = tiny_learner("norml", ppo_epochs=ppo_epochs)
         params, train, test, advantages = sampled_problem(learner, hyper)
-        adapted, adapt_vjp = learner.adapt_tasks_with_vjp(params, hyper, train)
-        outer = jax.grad(plain.outer_loss)(params, hyper, train, test, advantages)
-        extra = jax.grad(learner.presampling_surrogate)(params, train, test)
+        outer = jax.jit(jax.grad(plain.outer_loss))(params, hyper, train, test, advantages)
+        extra = jax.jit(jax.grad(learner.presampling_surrogate))(params, train, test)
         opt_state = learner.optimizer(hyper).init(params)
         key = jax.random.key(5)
 
         def first_grad_norm(which):
-            return which.outer_update(params, hyper, opt_state, train, test, adapted, adapt_vjp, key)[2]["grad_norm"]
+            @jax.jit
+            def norm(params, opt_state, train, test, key):
+                adapted, adapt_vjp = which.adapt_tasks_with_vjp(params, hyper, train)
+                return which.outer_update(params, hyper, opt_state, train, test, adapted, adapt_vjp, key)[2][
+                    "grad_norm"
+                ]
+
+            return norm(params, opt_state, train, test, key)
 
         np.testing.assert_allclose(first_grad_norm(learner), optax_norm(tree_map(jnp.add, outer, extra)), rtol=1e-8)
         np.testing.assert_allclose(first_grad_norm(plain), optax_norm(outer), rtol=1e-8)
