@@ -327,8 +327,9 @@ class MetaLearner:
         tasks = self.spec.num_tasks
         mean = self.task_mean(jnp.mean(returns))
         std = jnp.sqrt(jnp.maximum(self.task_mean(jnp.mean(returns**2)) - mean**2, 0.0))
-        others = (tasks * mean - returns) / max(tasks - 1, 1)
-        advantages = jnp.where(tasks > 1, (returns - others) / (std + 1e-8), 0.0)
+        # R_i less the other tasks' mean is M / (M - 1) (R_i - mean); one task has no baseline
+        leave_one_out = tasks / (tasks - 1) if tasks > 1 else 0.0
+        advantages = leave_one_out * (returns - mean) / (std + 1e-8)
         t = train.transitions
         log_probs = jax.vmap(self.policy.log_prob, in_axes=(None, 0, 0))(params["policy"], t.observations, t.actions)
         scores = jax.vmap(masked_mean)(log_probs, t.valid)  # [M]

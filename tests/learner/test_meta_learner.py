@@ -4,6 +4,7 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from norml.learner import Hyperparams, MetaLearner
@@ -278,15 +279,9 @@ def test_presampling_surrogate_is_the_score_of_d_train_times_the_adapted_advanta
         np.testing.assert_allclose(value, expected, rtol=1e-7)  # the std carries a 1e-8 guard
         assert abs(expected) > 1e-6
         # only the sampling policy theta sampled D_train: the other groups get no gradient
-        assert float(optax_norm(grads["policy"])) > 1e-6
+        assert float(optax.tree.norm(grads["policy"])) > 1e-6
         for group in set(grads) - {"policy"}:
-            assert float(optax_norm(grads[group])) == 0.0
-
-
-def optax_norm(tree):
-    import optax
-
-    return optax.tree.norm(tree)
+            assert float(optax.tree.norm(grads[group])) == 0.0
 
 
 @pytest.mark.parametrize("ppo_epochs", [1, 2])
@@ -311,6 +306,8 @@ def test_presampling_term_joins_the_first_outer_step(ppo_epochs, tiny_learner):
 
             return norm(params, opt_state, train, test, key)
 
-        np.testing.assert_allclose(first_grad_norm(learner), optax_norm(tree_map(jnp.add, outer, extra)), rtol=1e-8)
-        np.testing.assert_allclose(first_grad_norm(plain), optax_norm(outer), rtol=1e-8)
-        assert abs(float(optax_norm(tree_map(jnp.add, outer, extra)) - optax_norm(outer))) > 1e-6
+        np.testing.assert_allclose(
+            first_grad_norm(learner), optax.tree.norm(tree_map(jnp.add, outer, extra)), rtol=1e-8
+        )
+        np.testing.assert_allclose(first_grad_norm(plain), optax.tree.norm(outer), rtol=1e-8)
+        assert abs(float(optax.tree.norm(tree_map(jnp.add, outer, extra)) - optax.tree.norm(outer))) > 1e-6

@@ -13,12 +13,14 @@ ROOT = Path(__file__).resolve().parents[2]
 CLAIMS_PAGE = ROOT / "docs" / "reproduction" / "claims.md"  # where `norml claims results/ --readme ...` writes
 
 
-def write_run(root, experiment, algo, seed, env, evals, every=50):
-    """A run directory with held-out evaluations `evals` at iterations every, 2 every, ..."""
+def write_run(root, experiment, algo, seed, env, evals, every=50, fields=None):
+    """A run directory with held-out evaluations `evals` at iterations every, 2 every, ...; its
+    folder is named `algo`, and `fields` (a dict) override its config's."""
     run = root / experiment / algo / f"seed_{seed}"
     run.mkdir(parents=True)
     config = {"env": env, "algo": algo, "seed": seed, "eval_every": every, "iterations": every * len(evals)}
-    if algo == "dr":
+    config.update(fields or {})
+    if config["algo"] == "dr":
         config.update(inner_lr_init=0.0, inner_lr_type="fixed")
     (run / "config.json").write_text(json.dumps({"config": config}))
     rows = [{"iteration": every * (i + 1), "post_return": v, "eval_post_return": v} for i, v in enumerate(evals)]
@@ -126,15 +128,16 @@ def test_the_cartpole_ceiling_follows_its_rule(tmp_path, small, preset, status):
     for configuration, finals in (("small", small), ("preset", preset)):
         for n, value in enumerate(finals):
             task, seed = n % 2, n // 2
+            folder = f"{configuration}-{task}"
             write_run(
-                tmp_path, "cartpole-reference-ceiling", f"{configuration}-{task}", seed, "cartpole-sensor", [45, value]
+                tmp_path,
+                "cartpole-reference-ceiling",
+                folder,
+                seed,
+                "cartpole-sensor",
+                [45, value],
+                fields={"algo": "dr", "single_task": task},
             )
-            config_file = (
-                tmp_path / "cartpole-reference-ceiling" / f"{configuration}-{task}" / f"seed_{seed}" / "config.json"
-            )
-            config = json.loads(config_file.read_text())
-            config["config"].update(algo="dr", single_task=task, inner_lr_init=0.0, inner_lr_type="fixed")
-            config_file.write_text(json.dumps(config))
     v = verdicts(tmp_path)[CEILING]
     assert v.status == status
     assert "small: IQM" in v.result and "preset: IQM" in v.result

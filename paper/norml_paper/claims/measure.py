@@ -81,15 +81,16 @@ def first_solved(run: Run, threshold: float) -> float:
     return float(rows[-1]["iteration"] + run.config.eval_every) if rows else math.inf
 
 
-def describe(values: list[float], threshold: float | None = None) -> str:
-    """'IQM v [lo, hi], n seeds (a / b / ...)' with the solve fraction where a threshold exists."""
+def describe(values: list[float], threshold: float | None = None, unit: str = "seeds") -> str:
+    """'IQM v [lo, hi], n seeds (a / b / ...)' with the solve fraction where a threshold exists
+    (`unit` names what the values are of, e.g. "runs" where seeds repeat over tasks)."""
     if not values:
         return "no finished seeds"
     text = f"IQM {fmt(statistics.interquartile_mean(values), 2)}"
     if len(values) >= 2:
         ci = statistics.interquartile_mean_ci(values, seed=0)
         text += f" [{fmt(ci.low, 2)}, {fmt(ci.high, 2)}]"
-    text += f", {len(values)} seeds ({' / '.join(fmt(v, 1) for v in values)})"
+    text += f", {len(values)} {unit} ({' / '.join(fmt(v, 1) for v in values)})"
     if threshold is not None:
         text += f", solved {sum(v >= threshold for v in values)}/{len(values)}"
     return text

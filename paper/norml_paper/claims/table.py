@@ -436,7 +436,7 @@ def _oracle_ceiling(experiment, bar: float, runs_per_configuration: int):
             return "", NOT_RUN
         parts, best = [], -math.inf
         for configuration, values in sorted(by_configuration.items()):
-            parts.append(f"{configuration}: {describe(values).replace(' seeds (', ' runs (')}")
+            parts.append(f"{configuration}: {describe(values, unit='runs')}")
             if len(values) < runs_per_configuration:
                 return "; ".join(parts) + f"; {runs_per_configuration} runs each needed", INCONCLUSIVE
             best = max(best, statistics.interquartile_mean(values))
